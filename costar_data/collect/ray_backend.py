@@ -13,12 +13,11 @@ the end (:class:`WorkersLostError`); its ``.partial`` segment keeps every episod
 
 from __future__ import annotations
 
-import os
-import socket
 from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
 
+from costar_data.cluster import connect, first_line, import_ray, is_private
 from costar_data.collect.collector import (
     EpisodeResult,
     WorkersLostError,
@@ -28,69 +27,8 @@ from costar_data.collect.collector import (
 from costar_data.collect.recipe import Recipe
 from costar_data.store import Store
 
-RAY_MISSING = ("backend 'ray' needs Ray, which is not installed: pip install 'costar_data[ray]' "
-               "(or pip install 'ray>=2.9')")
-# Ray advertises a node's outward IP even when told 127.0.0.1, unless this switch (its setting
-# for single-machine macOS/Windows instances) is off; read once, when ray is imported.
-_LOOPBACK_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
-# Seconds to wait for a TCP answer from the head before giving up.
-_CONNECT_TIMEOUT_S = 10.0
 # Seconds cancelled workers get to close their segments before a private instance shuts down.
 _CANCEL_GRACE_S = 30.0
-
-
-def _first_line(error: BaseException) -> str:
-    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
-    return f"{type(error).__name__}: {lines[0][:200]}" if lines else type(error).__name__
-
-
-def _import_ray(private: bool) -> Any:
-    """The ``ray`` module, or a one-line RuntimeError saying how to install it."""
-    if private:
-        os.environ.setdefault(_LOOPBACK_SWITCH, "0")
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError(RAY_MISSING) from None
-    return ray
-
-
-def _check_reachable(address: str) -> None:
-    """Fail in seconds, not never, on a HOST:PORT where no Ray head listens (``ray.init``
-    retries an unreachable head forever)."""
-    host, sep, port = address.rpartition(":")
-    if address == "auto" or "://" in address or not sep or not port.isdigit():
-        return
-    try:
-        socket.create_connection((host, int(port)), timeout=_CONNECT_TIMEOUT_S).close()
-    except OSError as error:
-        raise RuntimeError(f"backend 'ray': no Ray head answers at {address} "
-                           f"({error.strerror or error})") from None
-
-
-def _connect(ray: Any, address: str, private: bool, workers: int) -> bool:
-    """Join the cluster (or start a private loopback instance); True when this call started Ray.
-
-    A process already connected (``ray.init`` done by the caller, e.g. a notebook or a test)
-    is used as it is and left running.
-    """
-    if ray.is_initialized():
-        return False
-    where = ("a private Ray instance" if private
-             else f"the Ray cluster at {address or os.environ.get('RAY_ADDRESS')}")
-    if not private:
-        _check_reachable(address or os.environ.get("RAY_ADDRESS", ""))
-    try:
-        if private:
-            ray.init(address="local", num_cpus=max(workers, os.cpu_count() or 1),
-                     include_dashboard=False, logging_level="WARNING",
-                     _node_ip_address="127.0.0.1")
-        else:
-            ray.init(address=address or None, logging_level="WARNING")
-    except Exception as error:  # ray raises ConnectionError, ValueError, RuntimeError, ...
-        raise RuntimeError(f"backend 'ray': cannot start or join {where} "
-                           f"({_first_line(error)})") from None
-    return True
 
 
 def collect_ray(recipe: Recipe) -> Iterator[EpisodeResult]:
@@ -101,12 +39,12 @@ def collect_ray(recipe: Recipe) -> Iterator[EpisodeResult]:
             one-line message, as the local backend reports it; the other workers are cancelled).
         WorkersLostError: at the end, when workers died mid-run and the others finished.
     """
-    private = not recipe.address and "RAY_ADDRESS" not in os.environ
-    ray = _import_ray(private)
+    private = is_private(recipe.address)
+    ray = import_ray(private)
     # Workers on other nodes resolve the store path there: make it absolute on the driver.
     recipe = replace(recipe, store=str(recipe.store_path.resolve()))
     shares = worker_shares(recipe)
-    started = _connect(ray, recipe.address, private, len(shares))
+    started = connect(ray, recipe.address, private, len(shares))
     running: dict[Any, int] = {}  # generator of each running worker → its index
     lost: list[str] = []
     try:
@@ -121,9 +59,9 @@ def collect_ray(recipe: Recipe) -> Iterator[EpisodeResult]:
                 except StopIteration:
                     del running[generator]
                 except ray.exceptions.RayTaskError as error:  # raised by costar code: fatal
-                    raise RuntimeError(_first_line(error.cause)) from None
+                    raise RuntimeError(first_line(error.cause)) from None
                 except ray.exceptions.RayError as error:  # process, node or object lost
-                    lost.append(f"worker {running.pop(generator)}: {_first_line(error)}")
+                    lost.append(f"worker {running.pop(generator)}: {first_line(error)}")
     finally:
         _stop(ray, running, started)
     if lost:

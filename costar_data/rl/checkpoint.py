@@ -1,12 +1,12 @@
 """Run checkpoints and the bookkeeping that lets ``--resume`` neither lose nor duplicate episodes.
 
-Each epoch writes its episodes into one new store segment. Before the first episode, the run
-records that segment's path in ``pending.json``; after the epoch the segment is closed, then the
-checkpoint lists it among the completed segments. On resume, a pending segment the checkpoint does
-not list belongs to the epoch that was killed: its closed file or ``.partial`` is removed (so
-``costar-data recover`` cannot resurrect it either), and that epoch is run again from the
-checkpoint. Episodes of completed epochs are never touched; a run killed between creating a
-writer and recording it can only leave a ``.partial`` with no episode in it.
+Each epoch writes its episodes into new store segments, one per rollout worker. Before the first
+episode, the run records those segments' paths in ``pending.json``; after the epoch they are
+closed, then the checkpoint lists them among the completed segments. On resume, a pending segment
+the checkpoint does not list belongs to the epoch that was killed: its closed file or ``.partial``
+is removed (so ``costar-data recover`` cannot resurrect it either), and that epoch is run again
+from the checkpoint. Episodes of completed epochs are never touched; a run killed between
+creating a writer and recording it can only leave a ``.partial`` with no episode in it.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import fcntl
 import io
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -61,35 +62,40 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return payload
 
 
-def mark_pending(out: Path, segment: Path, partial: Path) -> None:
-    """Record the segment the current epoch is writing (final and ``.partial`` paths)."""
-    _atomic_write(out / PENDING_NAME,
-                  json.dumps({"segment": str(segment), "partial": str(partial)}).encode())
+def mark_pending(out: Path, segments: Sequence[tuple[str | Path, str | Path]]) -> None:
+    """Record the segments the current epoch is writing: (final, ``.partial``) path pairs."""
+    rows = [{"segment": str(segment), "partial": str(partial)} for segment, partial in segments]
+    _atomic_write(out / PENDING_NAME, json.dumps({"segments": rows}).encode())
+
+
+def _remove_unlocked(partial: Path) -> None:
+    with partial.open("rb") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunCheckpointError(
+                f"{partial}: still being written by a live run; stop it before --resume"
+            ) from None
+    partial.unlink()
 
 
 def discard_unfinished(out: Path, completed: set[str]) -> list[Path]:
-    """Remove the killed epoch's segment, if any; returns what was removed.
+    """Remove the killed epoch's segments, if any; returns what was removed.
 
     Raises:
-        RunCheckpointError: the pending segment is still being written (a live run holds its
+        RunCheckpointError: a pending segment is still being written (a live run holds its
             lock), so this run must not resume on top of it.
     """
     pending_path = out / PENDING_NAME
     if not pending_path.is_file():
         return []
-    pending = json.loads(pending_path.read_text())
-    segment, partial = Path(pending["segment"]), Path(pending["partial"])
     removed = []
-    if segment.name not in completed:
+    for row in json.loads(pending_path.read_text())["segments"]:
+        segment, partial = Path(row["segment"]), Path(row["partial"])
+        if segment.name in completed:
+            continue
         if partial.exists():
-            with partial.open("rb") as f:
-                try:
-                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except BlockingIOError:
-                    raise RunCheckpointError(
-                        f"{partial}: still being written by a live run; stop it before --resume"
-                    ) from None
-            partial.unlink()
+            _remove_unlocked(partial)
             removed.append(partial)
         if segment.exists():
             segment.unlink()

@@ -68,7 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         result = train(cfg)
-    except (ValueError, StoreError, EncoderError, RunCheckpointError) as error:
+    except (ValueError, StoreError, EncoderError, RunCheckpointError, RuntimeError) as error:
+        # RuntimeError: Ray missing or unreachable, a rollout worker failed or was lost
         print(f"costar-finetune: error: {error}", file=sys.stderr)
         return 2
     last = result.last

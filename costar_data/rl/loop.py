@@ -1,9 +1,10 @@
 """The online loop behind ``costar-finetune``, top to bottom.
 
-config → store, tasks, vector env → encoder and context → policy and algorithm → (resume) →
-per epoch: open a segment → roll out, writing every finished episode → close the segment →
-update the policy (CRPO or CUP) → finetune the encoder (finetune mode) → CSV / TensorBoard →
-checkpoint.
+config → store, tasks → encoder and context → policy and algorithm → (resume) → rollout
+workers (this process, or Ray actors: ``rl.rollouts``) → per epoch: the workers open their
+segments (recorded as pending) and roll out with the current weights, writing every finished
+episode → update the policy (CRPO or CUP) → finetune the encoder (finetune mode) → CSV /
+TensorBoard → checkpoint.
 
 Algorithms: ``costar`` = CRPO on (s, z) with z from the Safe Task Encoder; ``mcrpo`` = CRPO on
 (s, τ); ``mcup`` = CUP on (s, τ). The task of every episode is drawn from the suite.
@@ -14,14 +15,15 @@ from __future__ import annotations
 import math
 import secrets
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from costar_data.cluster import import_ray, is_private
 from costar_data.encoder import load as load_encoder
-from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.checkpoint import (
     CHECKPOINT_NAME,
     RunCheckpointError,
@@ -37,9 +39,11 @@ from costar_data.rl.cup import CUP
 from costar_data.rl.episodes import RecentEpisodes
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.rollout import Rollout
+from costar_data.rl.ray_rollouts import RayRollouts, RolloutWorkerLostError
+from costar_data.rl.rollout_worker import WorkerSpec, split_envs
+from costar_data.rl.rollouts import BACKENDS, LocalRollouts, Rollouts, worker_specs
 from costar_data.rl.run_log import Progress, RunLog
-from costar_data.rl.runner import TIMING_BUCKETS, EnvStepper, Runner
+from costar_data.rl.runner import TIMING_BUCKETS
 from costar_data.rl.vec_env import VECTOR_MODES, make_vector_env
 from costar_data.store import Store
 from costar_data.tasks import ENVS, resolve_tasks
@@ -67,8 +71,14 @@ class LoopConfig:
     seed: int = option(0, "seeds the suite, task draws, envs and networks")
     out: str = option("runs/finetune", "run directory: checkpoint, progress.csv, tb/")
     resume: bool = option(False, "continue the run in --out from its last checkpoint")
-    vector: str = option("sync", "vector env: sync (one process) or async (a process per env)",
-                         VECTOR_MODES)
+    vector: str = option("sync", "vector env of each rollout worker: sync (one process) or "
+                                 "async (a process per env)", VECTOR_MODES)
+    backend: str = option("local", "where rollouts run: local (this process) or ray (rollout "
+                                   "workers as Ray actors, weights broadcast each epoch)",
+                          BACKENDS)
+    workers: int = option(1, "rollout workers (backend ray); the envs are split among them")
+    address: str = option("", "Ray cluster for backend ray: auto, HOST:PORT, or empty for "
+                              "RAY_ADDRESS or else a private instance on this machine")
     threads: int = option(1, "torch intra-op threads")
     finetune_steps: int = option(10, "contrastive steps per epoch in finetune mode")
     finetune_lr: float = option(1e-4, "AdamW learning rate of encoder finetuning")
@@ -79,16 +89,25 @@ class LoopConfig:
     rl: RLConfig = field(default_factory=RLConfig)
 
     def __post_init__(self) -> None:
-        choices = {"algo": ALGOS, "encoder_mode": ENCODER_MODES, "vector": VECTOR_MODES}
+        choices = {"algo": ALGOS, "encoder_mode": ENCODER_MODES, "vector": VECTOR_MODES,
+                   "backend": BACKENDS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of "
                                  f"{', '.join(allowed)}")
         if self.algo == "costar" and not self.encoder:
             raise ValueError("encoder: --algo costar needs --encoder PATH")
-        for name in ("steps", "envs", "threads"):
+        for name in ("steps", "envs", "threads", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} {getattr(self, name)}: expected an integer >= 1")
+        if self.backend == "local" and self.workers != 1:
+            raise ValueError(f"workers {self.workers}: more than one rollout worker needs "
+                             f"--backend ray (locally, --vector async gives each env a process)")
+        if self.backend == "local" and self.address:
+            raise ValueError(f"address {self.address!r}: only used with --backend ray")
+        if self.workers > self.envs:
+            raise ValueError(f"workers {self.workers}: expected at most envs ({self.envs}), "
+                             f"every worker steps at least one env")
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "rl"}
@@ -107,7 +126,9 @@ class RunResult:
     checkpoint: Path
     encoder_hash: str | None
     last: dict[str, float | int | str]  # the final epoch's log row
-    timings: dict[str, float] = field(default_factory=dict)  # seconds, whole run (this process)
+    # seconds over the whole run: the TIMING_BUCKETS summed over rollout workers, "rollout" the
+    # learner's wall time waiting for them, "update" and "finetune" the learner's own
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 # Settings a resumed run must share with the run that wrote the checkpoint.
@@ -124,6 +145,8 @@ def _check_resumable(saved: dict[str, Any], cfg: LoopConfig, path: Path) -> None
 
 def train(cfg: LoopConfig) -> RunResult:
     """Run (or resume) the online loop described by ``cfg``."""
+    if cfg.backend == "ray":  # one line saying what to install, before anything is created
+        import_ray(is_private(cfg.address))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -182,38 +205,32 @@ def train(cfg: LoopConfig) -> RunResult:
     discard_unfinished(out, set(segments))
     policy_id = f"{cfg.algo}:{out.name}-{run_id}"
 
-    envs = make_vector_env(tasks, cfg.envs, cfg.seed + 10_007 * start_epoch, cfg.vector,
-                           cfg.max_episode_steps)
-    stepper = EnvStepper(envs, ac, context, cfg.max_episode_steps or EPISODE_STEPS, policy_id,
-                         update_norm=True)
-    stepper.reset(seed=cfg.seed + 10_007 * start_epoch)
-    runner = Runner(stepper, Rollout(per_env, cfg.envs, obs_dim + context.dim, act_dim))
+    spec = WorkerSpec(store=cfg.store, tasks=tuple(tasks), first_env=0, num_envs=cfg.envs,
+                      steps=per_env, seed=cfg.seed, start_epoch=start_epoch, vector=cfg.vector,
+                      max_episode_steps=cfg.max_episode_steps, policy_id=policy_id)
+    rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
-    timings = dict.fromkeys((*TIMING_BUCKETS, "update", "finetune"), 0.0)
+    timings = dict.fromkeys((*TIMING_BUCKETS, "rollout", "update", "finetune"), 0.0)
     row: dict[str, float | int | str] = {}
     ckpt_path = out / CHECKPOINT_NAME
+    generation = start_epoch + 1
     try:
         for epoch in range(start_epoch, total_epochs):
             started = time.perf_counter()
             generation = epoch + 1
 
-            # --- rollout, every finished episode into this epoch's segment --------------------
-            writer = store.writer(tasks, policy=policy_id, seed=cfg.seed, generation=generation,
-                                  encoder_hash=encoder_hash)
-            mark_pending(out, writer.path, writer.partial_path)
-            with writer:
-                finished = runner.collect(writer, generation, bar)
-                segment = writer.close()
-            if segment is not None:
-                segments.append(segment.name)
-            for stats in finished:
+            # --- rollout: every finished episode into this epoch's segments --------------------
+            rolled = rollouts.collect(generation, encoder_hash, partial(mark_pending, out), bar)
+            timings["rollout"] += time.perf_counter() - started
+            segments.extend(rolled.segments)
+            for stats in rolled.finished:
                 recent.add(stats)
             env_steps += epoch_steps
 
             # --- policy update (CRPO / CUP) ----------------------------------------------------
             t0 = time.perf_counter()
-            update = algo.update(runner.rollout.batch(ac, cfg.rl), recent.cost_excess())
+            update = algo.update(rolled.rollout.batch(ac, cfg.rl), recent.cost_excess())
             timings["update"] += time.perf_counter() - t0
 
             # --- encoder finetuning on the grown store -----------------------------------------
@@ -221,17 +238,18 @@ def train(cfg: LoopConfig) -> RunResult:
                 t0 = time.perf_counter()
                 update |= finetuner.epoch(epoch)
                 encoder_hash = finetuner.save(out / "encoders" / f"epoch_{generation:04d}.pt")
-                context.refresh()
+                rollouts.encoder_changed()
                 timings["finetune"] += time.perf_counter() - t0
 
             # --- logs and checkpoint -------------------------------------------------------------
-            for key, value in runner.take_timings().items():
+            for key, value in rolled.timings.items():
                 timings[key] += value
             elapsed = time.perf_counter() - started
             summary = recent.summary()
             row = {"epoch": generation, "env_steps": env_steps,
                    **{f"charts/{k}": v for k, v in summary.items()},
-                   "charts/episodes": len(finished), "charts/steps_per_s": epoch_steps / elapsed,
+                   "charts/episodes": len(rolled.finished),
+                   "charts/steps_per_s": epoch_steps / elapsed,
                    **update}
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
@@ -243,12 +261,26 @@ def train(cfg: LoopConfig) -> RunResult:
                 "segments": list(segments), "run_id": run_id, "encoder_hash": encoder_hash,
                 "dims": {"obs": obs_dim, "context": context.dim, "act": act_dim},
             })
+    except RolloutWorkerLostError as error:
+        raise RolloutWorkerLostError(f"{error}; {ckpt_path} holds epoch {generation - 1}: run "
+                                     f"again with --resume to redo epoch {generation}") from None
     finally:
         bar.close()
         log.close()
-        envs.close()
+        rollouts.close()
     return RunResult(out, total_epochs, env_steps, list(segments), ckpt_path, encoder_hash,
                      row, timings)
+
+
+def _rollouts(cfg: LoopConfig, spec: WorkerSpec, ac: ActorCritic,
+              context: WindowContext | ThresholdContext, encoder: Any | None) -> Rollouts:
+    """The rollout workers of ``cfg.backend``, starting at ``spec``'s epoch."""
+    if cfg.backend == "local":
+        return LocalRollouts(spec, ac, context)
+    # Actors on other nodes resolve the store path there: make it absolute here.
+    spec = replace(spec, store=str(Path(cfg.store).resolve()))
+    return RayRollouts(worker_specs(spec, split_envs(cfg.envs, cfg.workers)), ac, encoder,
+                       cfg.rl, cfg.threads, cfg.address)
 
 
 def config_from_dict(data: dict[str, Any]) -> LoopConfig:

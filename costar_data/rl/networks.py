@@ -93,8 +93,14 @@ class RunningNorm(nn.Module):
         if not self.enabled or x.shape[0] == 0:
             return
         x = x.detach().to(torch.float64)
-        n = float(x.shape[0])
-        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        self._fold(float(x.shape[0]), x.mean(0), x.var(0, unbiased=False))
+
+    def merge(self, other: RunningNorm) -> None:
+        """Fold in statistics gathered elsewhere (a rollout worker's share of an epoch)."""
+        if self.enabled and other.count.item() > 0:
+            self._fold(float(other.count.item()), other.mean, other.var)
+
+    def _fold(self, n: float, batch_mean: torch.Tensor, batch_var: torch.Tensor) -> None:
         total = self.count + n
         delta = batch_mean - self.mean
         self.mean += delta * n / total

@@ -16,6 +16,8 @@ from costar_data.rl.config import RLConfig
 from costar_data.rl.gae import gae
 from costar_data.rl.networks import ActorCritic
 
+_ARRAYS = ("x", "action", "logp", "reward", "cost", "next_x", "terminated", "ended")
+
 
 class Rollout:
     """``[T, N]`` arrays of one epoch (T steps of N envs), filled one step at a time."""
@@ -31,6 +33,19 @@ class Rollout:
         self.next_x = np.zeros_like(self.x)  # normalised input of the true s' and its context
         self.terminated = np.zeros(shape, bool)
         self.ended = np.zeros(shape, bool)  # terminated or truncated
+
+    @classmethod
+    def concat(cls, parts: list[Rollout]) -> Rollout:
+        """One ``[T, ΣN]`` buffer from rollout workers' ``[T, N_w]`` ones (env axis)."""
+        if len({p.steps for p in parts}) != 1:
+            raise ValueError("Rollout.concat: every part must have the same number of steps")
+        if len(parts) == 1:
+            return parts[0]
+        out = cls.__new__(cls)
+        out.steps, out.num_envs = parts[0].steps, sum(p.num_envs for p in parts)
+        for name in _ARRAYS:
+            setattr(out, name, np.concatenate([getattr(p, name) for p in parts], axis=1))
+        return out
 
     def add(self, t: int, *, x: np.ndarray, action: np.ndarray, logp: np.ndarray,
             reward: np.ndarray, cost: np.ndarray, next_x: np.ndarray, terminated: np.ndarray,

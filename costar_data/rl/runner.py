@@ -3,12 +3,15 @@
 Per step: context → action → env step → the transition goes into the context window and each
 env's episode; :meth:`EnvStepper.end_episodes` turns finished episodes into store records and
 restarts those envs' windows. :class:`Runner` adds the epoch's rollout buffer and the store
-writer on top. Time goes into the ``TIMING_BUCKETS`` that the benchmark reports.
+writer on top; its ``collect`` is a generator that reports progress as it goes, so a Ray actor
+can stream the same progress to the driver that a local bar shows. Time goes into the
+``TIMING_BUCKETS`` that the benchmark reports.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Generator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -18,21 +21,19 @@ from gymnasium.vector import VectorEnv
 
 from costar_data.rl.context import ThresholdContext, WindowContext
 from costar_data.rl.episodes import EpisodeRecorder, EpisodeStats
-from costar_data.rl.networks import ActorCritic
+from costar_data.rl.networks import ActorCritic, RunningNorm
 from costar_data.rl.rollout import Rollout
 from costar_data.store import EpisodeData
 
 # Where a step's time goes: acting, env stepping, the context window and its encoder call, the
 # rollout/episode buffers, and finished episodes (store writes, window resets).
 TIMING_BUCKETS = ("policy", "env", "encoder", "buffers", "store")
+# Rollout steps (per env) between progress reports.
+PROGRESS_EVERY = 64
 
 
 class EpisodeSink(Protocol):
     def write_episode(self, episode: EpisodeData) -> int: ...
-
-
-class StepObserver(Protocol):
-    def advance(self, steps: int) -> None: ...
 
 
 def per_env_info(info: dict[str, Any], key: str, done: np.ndarray, dtype: type) -> np.ndarray:
@@ -75,12 +76,16 @@ class EnvStepper:
         max_episode_steps: the envs' episode limit.
         policy: policy id written with every episode.
         update_norm: fold every step's inputs into the policy's normaliser (training only).
+        epoch_norm: also fold them into this one, which holds only what this process saw (a
+            ray rollout worker hands it to the learner, which merges every worker's share).
     """
 
     def __init__(self, envs: VectorEnv, ac: ActorCritic, context: WindowContext | ThresholdContext,
-                 max_episode_steps: int, policy: str, update_norm: bool = False) -> None:
+                 max_episode_steps: int, policy: str, update_norm: bool = False,
+                 epoch_norm: RunningNorm | None = None) -> None:
         self.envs, self.ac, self.context = envs, ac, context
         self.update_norm = update_norm
+        self.epoch_norm = epoch_norm
         obs_dim = envs.single_observation_space.shape[0]
         act_dim = envs.single_action_space.shape[0]
         self.recorder = EpisodeRecorder(envs.num_envs, obs_dim, act_dim, max_episode_steps, policy)
@@ -103,6 +108,8 @@ class EnvStepper:
         raw = torch.cat([torch.from_numpy(self.obs), self.context.value()], dim=-1)
         if self.update_norm:  # statistics first, so even the first step acts on normalised input
             self.ac.norm.update(raw)
+            if self.epoch_norm is not None:
+                self.epoch_norm.update(raw)
         x = self.ac.norm(raw)
         action, logp = self.ac.act(x, deterministic)
         action_np = action.numpy()
@@ -153,9 +160,13 @@ class Runner:
         self.stepper.timings = dict.fromkeys(TIMING_BUCKETS, 0.0)
         return out
 
-    def collect(self, writer: EpisodeSink, generation: int,
-                progress: StepObserver | None = None) -> list[EpisodeStats]:
-        """Fill the rollout buffer; every episode that ends is written to ``writer``."""
+    def collect(self, writer: EpisodeSink,
+                generation: int) -> Generator[int, None, list[EpisodeStats]]:
+        """Fill the rollout buffer; every episode that ends is written to ``writer``.
+
+        Yields the env steps (over all envs) taken since the previous yield, every
+        ``PROGRESS_EVERY`` steps; returns the finished episodes' totals.
+        """
         finished: list[EpisodeStats] = []
         num_envs = self.stepper.envs.num_envs
         for t in range(self.rollout.steps):
@@ -170,8 +181,8 @@ class Runner:
                 finished.append(stats)
             self.stepper.timings["buffers"] += t1 - t0
             self.stepper.timings["store"] += time.perf_counter() - t1
-            if progress is not None and (t + 1) % 64 == 0:
-                progress.advance(64 * num_envs)
-        if progress is not None:
-            progress.advance((self.rollout.steps % 64) * num_envs)
+            if (t + 1) % PROGRESS_EVERY == 0:
+                yield PROGRESS_EVERY * num_envs
+        if self.rollout.steps % PROGRESS_EVERY:
+            yield (self.rollout.steps % PROGRESS_EVERY) * num_envs
         return finished

@@ -49,7 +49,7 @@ def _factory(env: str, tasks: Sequence[TaskSpec], seed: int,
 
 
 def make_vector_env(tasks: Sequence[TaskSpec], num_envs: int, seed: int, mode: str = "sync",
-                    max_episode_steps: int | None = None) -> VectorEnv:
+                    max_episode_steps: int | None = None, first_index: int = 0) -> VectorEnv:
     """``num_envs`` copies of the suite's env, each drawing its own tasks (seed + index).
 
     Args:
@@ -58,6 +58,8 @@ def make_vector_env(tasks: Sequence[TaskSpec], num_envs: int, seed: int, mode: s
         seed: seeds the task draws; the loop seeds the envs' own RNGs at the first reset.
         mode: ``sync`` (one process) or ``async`` (one worker process per env).
         max_episode_steps: override the registered 1000-step limit (short smoke runs, tests).
+        first_index: global index of the first env, when this vector env is one rollout
+            worker's slice of a larger one: env i draws tasks as env ``first_index + i`` would.
     """
     envs = sorted({t.env for t in tasks})
     if len(envs) != 1:
@@ -66,7 +68,8 @@ def make_vector_env(tasks: Sequence[TaskSpec], num_envs: int, seed: int, mode: s
         raise ValueError(f"vector mode {mode!r}: expected one of {', '.join(VECTOR_MODES)}")
     if num_envs < 1:
         raise ValueError(f"envs {num_envs}: expected at least 1")
-    fns = [_factory(envs[0], tasks, seed * 1000 + i, max_episode_steps) for i in range(num_envs)]
+    fns = [_factory(envs[0], tasks, seed * 1000 + first_index + i, max_episode_steps)
+           for i in range(num_envs)]
     if mode == "sync":
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     # The platform's default start method (fork on Linux): forkserver and spawn re-import the

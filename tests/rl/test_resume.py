@@ -54,7 +54,7 @@ def _wait_for_second_epoch_episodes(out: Path, proc: subprocess.Popen, timeout: 
         assert proc.poll() is None, "the run ended before it could be killed"
         pending = out / PENDING_NAME
         if (out / "checkpoint.pt").exists() and pending.exists():
-            partial = Path(json.loads(pending.read_text())["partial"])
+            partial = Path(json.loads(pending.read_text())["segments"][0]["partial"])
             if load_checkpoint(out / "checkpoint.pt")["epoch"] == 1 and partial.exists():
                 size = partial.stat().st_size
                 first_size = first_size or size
@@ -110,14 +110,14 @@ def test_discard_removes_only_the_unfinished_segment(tmp_path):
     kept = done.close()
     # killed after closing the epoch's segment but before the checkpoint listed it
     late = store.writer([task])
-    mark_pending(tmp_path, late.path, late.partial_path)
+    mark_pending(tmp_path, [(late.path, late.partial_path)])
     late.write_episode(_episode(task))
     late.close()
     assert discard_unfinished(tmp_path, {kept.name}) == [late.path]
     assert kept.exists() and not late.path.exists()
     assert not (tmp_path / PENDING_NAME).exists()
     # a completed segment named by the pending record is kept
-    mark_pending(tmp_path, kept, kept.with_name(kept.name + ".partial"))
+    mark_pending(tmp_path, [(kept, kept.with_name(kept.name + ".partial"))])
     assert discard_unfinished(tmp_path, {kept.name}) == []
     assert kept.exists()
 
@@ -126,7 +126,7 @@ def test_discard_refuses_a_segment_a_live_writer_holds(tmp_path):
     store = Store(tmp_path / "store", create=True)
     task = "PointGoal:A:tau=25"
     with store.writer([task]) as live:
-        mark_pending(tmp_path, live.path, live.partial_path)
+        mark_pending(tmp_path, [(live.path, live.partial_path)])
         live.write_episode(_episode(task))
         with pytest.raises(RunCheckpointError, match="live run"):
             discard_unfinished(tmp_path, set())

@@ -33,7 +33,13 @@ def test_rollout_batch_matches_what_the_policy_did():
     stepper.reset(seed=1)
     runner = Runner(stepper, Rollout(100, 3, 45, 2))
     sink = _Sink()
-    finished = runner.collect(sink, generation=1)
+    steps, progress = runner.collect(sink, generation=1), []
+    while True:  # a generator: progress (env steps) as it goes, the episodes' totals at the end
+        try:
+            progress.append(next(steps))
+        except StopIteration as stop:
+            finished = stop.value
+            break
     envs.close()
 
     # 100 steps × 3 envs with 40-step episodes: 2 whole episodes per env were written
@@ -44,6 +50,7 @@ def test_rollout_batch_matches_what_the_policy_did():
     for e in sink.episodes:  # stored next_obs is the true last observation, not a reset one
         np.testing.assert_array_equal(e.obs[1:], e.next_obs[:-1])
     assert float(ac.norm.count) == 300  # updated at every step with every env's input
+    assert progress == [64 * 3, 36 * 3]  # every 64 steps, then the rest
 
     rollout = runner.rollout
     ended = rollout.ended.sum(axis=0)
