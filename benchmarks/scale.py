@@ -81,7 +81,7 @@ def _tree(root: int) -> dict[int, tuple[float, float]]:
     return {pid: info[pid][1:] for pid in tree if pid in info}
 
 
-def _cpu_s() -> float:
+def cpu_seconds() -> float:
     """CPU seconds of this process, the children it reaped and its live descendants."""
     me = os.getpid()
     own = resource.getrusage(resource.RUSAGE_SELF)
@@ -90,7 +90,7 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + reaped.ru_utime + reaped.ru_stime + live
 
 
-def _run_measured(command: list[str], env: dict[str, str], timeout: float
+def run_measured(command: list[str], env: dict[str, str], timeout: float
                   ) -> tuple[subprocess.CompletedProcess, float, tuple[float, float], float]:
     """Run ``command``; returns its result, the peak RSS sum of its tree, the load average
     before/after, and the cores it kept busy (CPU seconds of its reaped tree / wall seconds)."""
@@ -141,9 +141,9 @@ def collect_case(backend: str, episodes: int) -> dict[str, float]:
         start_s = time.perf_counter() - started
     recipe = Recipe(env="PointGoal", tasks=TASKS, episodes=episodes, workers=2, store=store,
                     policy="goal-seeker", backend=backend)
-    cpu = _cpu_s()
+    cpu = cpu_seconds()
     result = collect_all(recipe, progress=False)
-    cpu = _cpu_s() - cpu
+    cpu = cpu_seconds() - cpu
     shutil.rmtree(store, ignore_errors=True)
     return {"steps": result.steps, "seconds": result.seconds, "start_s": start_s, "cpu_s": cpu}
 
@@ -181,7 +181,7 @@ def bench_probe(repeats: int) -> dict[str, list[dict[str, float]]]:
     runs: dict[str, list[dict[str, float]]] = {k: [] for k in PROBES}
     for repeat in range(repeats):
         for kind in PROBES[repeat % 3:] + PROBES[:repeat % 3]:
-            done, _, load, _ = _run_measured([sys.executable, __file__, "--case", f"probe-{kind}"],
+            done, _, load, _ = run_measured([sys.executable, __file__, "--case", f"probe-{kind}"],
                                              os.environ | CHILD_ENV, timeout=300)
             row = json.loads(done.stdout.strip().splitlines()[-1])
             runs[kind].append(row | {"load": load})
@@ -194,7 +194,7 @@ def bench_collect(episodes: int, repeats: int) -> dict[str, list[dict[str, float
     for repeat in range(repeats):
         order = list(runs) if repeat % 2 == 0 else list(reversed(runs))
         for backend in order:
-            done, peak, load, _ = _run_measured(
+            done, peak, load, _ = run_measured(
                 [sys.executable, __file__, "--case", backend, "--episodes", str(episodes)],
                 os.environ | CHILD_ENV, timeout=900)
             row = json.loads(done.stdout.strip().splitlines()[-1])
@@ -226,7 +226,7 @@ def bench_ddp(store: Path, steps: int, warmup: int, groups: int, repeats: int
             command = [*launcher, "-m", "costar_data.encoder.cli", "--store", str(store),
                        "--out", str(out), "--steps", str(steps), "--eval-every", str(steps),
                        "--groups", str(groups), "--device", "cpu", "--quiet"]
-            _, peak, load, cores = _run_measured(command, os.environ | CHILD_ENV, timeout=900)
+            _, peak, load, cores = run_measured(command, os.environ | CHILD_ENV, timeout=900)
             rate = _step_rate(out / "metrics.csv", warmup)
             metrics = _checkpoint_metrics(out / "encoder.pt")
             shutil.rmtree(out, ignore_errors=True)

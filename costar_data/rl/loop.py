@@ -67,7 +67,7 @@ class LoopConfig:
     suite: str = option("train", "task suite (train, ood-cost, ood-threshold, multi) or "
                                  "comma-separated task ids; a task is drawn per episode")
     steps: int = option(200_000, "total env steps (rounded up to whole epochs)")
-    envs: int = option(16, "parallel envs of the vector env")
+    envs: int = option(16, "parallel envs in all (with --backend ray, split among the workers)")
     seed: int = option(0, "seeds the suite, task draws, envs and networks")
     out: str = option("runs/finetune", "run directory: checkpoint, progress.csv, tb/")
     resume: bool = option(False, "continue the run in --out from its last checkpoint")
@@ -79,7 +79,7 @@ class LoopConfig:
     workers: int = option(1, "rollout workers (backend ray); the envs are split among them")
     address: str = option("", "Ray cluster for backend ray: auto, HOST:PORT, or empty for "
                               "RAY_ADDRESS or else a private instance on this machine")
-    threads: int = option(1, "torch intra-op threads")
+    threads: int = option(1, "torch intra-op threads (of the learner and of each worker)")
     finetune_steps: int = option(10, "contrastive steps per epoch in finetune mode")
     finetune_lr: float = option(1e-4, "AdamW learning rate of encoder finetuning")
     finetune_groups: int = option(4, "InfoNCE problems per finetuning step")
