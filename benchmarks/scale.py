@@ -274,8 +274,8 @@ def report(args: argparse.Namespace, collect: dict[str, list[dict[str, float]]],
         "# Scaling: Ray collection and DDP pretraining",
         "",
         f"Command: `{command}`. Machine: {platform.machine()}, Python "
-        f"{platform.python_version()}, {os.cpu_count()} cores shared with other engineers' "
-        f"work (1-min load average during the runs: collection {load_collect}, "
+        f"{platform.python_version()}, {os.cpu_count()} cores shared with whatever else ran "
+        f"(1-min load average during the runs: collection {load_collect}, "
         f"pretraining {_loads(ddp[1] + ddp[2])}), so expect noise. Medians of {args.repeats} "
         "repeats per case, cases interleaved in rotating order, each in its own process tree.",
         "",
@@ -337,8 +337,10 @@ def report(args: argparse.Namespace, collect: dict[str, list[dict[str, float]]],
         "store loading and the final evaluation included); below 2 for two ranks means the "
         "ranks did not get two cores to themselves.",
         f"- Per busy core: {per_core[1]:,.0f} windows/s with 1 rank, {per_core[2]:,.0f} with 2 "
-        f"({per_core[2] / per_core[1]:.2f}×): what DDP itself costs; the rest of the gap to "
-        f"{DDP_TARGET}× is CPU the ranks did not get on this shared machine.",
+        f"({per_core[2] / per_core[1]:.2f}×): what DDP itself costs (the gradient all-reduce, "
+        "and every step waiting for the slower rank); the rest of the gap to "
+        f"{DDP_TARGET}× is CPU the ranks did not keep busy (cores busy below 2: start-up, store "
+        "loading, rank 0's final evaluation while rank 1 waits, other load on the machine).",
         "- Held-out accuracy after the same number of steps is not comparable: the 2-rank run "
         "saw twice the windows per step.",
     ]
