@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import costar_data.rl.loop as loop_module
-from costar_data.encoder import EncoderConfig, SafeTaskEncoder, load, save_checkpoint
+from costar_data.encoder import load
 from costar_data.rl.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune_cli import main as finetune_main
@@ -32,16 +32,6 @@ def _cfg(tmp_path, **overrides) -> LoopConfig:
             "steps": 2 * EPOCH, "envs": 2, "out": str(tmp_path / "run"), "progress": False,
             "max_episode_steps": 100, "rl": _rl()}
     return LoopConfig(**(base | overrides))
-
-
-@pytest.fixture
-def encoder_path(tmp_path):
-    torch.manual_seed(0)
-    cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
-                        residual_hidden=8)
-    path = tmp_path / "encoder.pt"
-    save_checkpoint(path, SafeTaskEncoder(cfg, obs_dim=44, act_dim=2))
-    return path
 
 
 def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_path, monkeypatch):

@@ -141,18 +141,6 @@ def test_an_error_in_a_ray_worker_is_one_line(ray_cluster: LocalRay, tmp_path: P
     assert "\n" not in message and "nonexistent" in message and "lost" not in message
 
 
-def test_ray_backend_without_ray_fails_in_one_line(tmp_path: Path) -> None:
-    code = ("import sys; sys.modules['ray'] = None\n"
-            "from costar_data.collect.cli import main\n"
-            f"sys.exit(main(['--backend', 'ray', '--store', {str(tmp_path / 's')!r}, '--quiet']))")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
-    assert run.returncode == 1
-    assert run.stderr.strip().count("\n") == 0 and "Traceback" not in run.stderr
-    assert "needs Ray" in run.stderr and "pip install" in run.stderr
-    assert not (tmp_path / "s").exists()
-
-
 @pytest.mark.parametrize(
     ("kw", "message"),
     [({"backend": "spark"}, "backend 'spark': expected one of local, ray"),

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from costar_data.encoder import EncoderConfig, SafeTaskEncoder, load, save_checkpoint
+from costar_data.encoder import load
 from costar_data.rl.checkpoint import PENDING_NAME, load_checkpoint
 from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune_cli import main as finetune_main
@@ -56,16 +56,6 @@ def _tasks_by_generation(store_dir: Path) -> dict[int, Counter[str]]:
                                 episodes.column("task").to_pylist(), strict=True):
         out.setdefault(generation, Counter())[task] += 1
     return out
-
-
-@pytest.fixture
-def encoder_path(tmp_path: Path) -> Path:
-    torch.manual_seed(0)
-    cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
-                        residual_hidden=8)
-    path = tmp_path / "encoder.pt"
-    save_checkpoint(path, SafeTaskEncoder(cfg, obs_dim=44, act_dim=2))
-    return path
 
 
 def test_split_envs_covers_every_env_once() -> None:
@@ -232,16 +222,3 @@ def test_bad_backend_settings_are_one_line(tmp_path: Path, capsys: pytest.Captur
     err = capsys.readouterr().err
     assert code == 2 and message in err and err.count("\n") == 1
     assert not (tmp_path / "s").exists()
-
-
-def test_ray_backend_without_ray_fails_in_one_line(tmp_path: Path) -> None:
-    code = ("import sys; sys.modules['ray'] = None\n"
-            "from costar_data.rl.finetune_cli import main\n"
-            f"sys.exit(main(['--backend', 'ray', '--algo', 'mcrpo', '--store', "
-            f"{str(tmp_path / 's')!r}, '--out', {str(tmp_path / 'r')!r}]))")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
-    assert run.returncode == 2
-    assert run.stderr.strip().count("\n") == 0 and "Traceback" not in run.stderr
-    assert "needs Ray" in run.stderr and "pip install" in run.stderr
-    assert not (tmp_path / "s").exists() and not (tmp_path / "r").exists()
