@@ -1,10 +1,15 @@
 """Run a recipe: step the envs with a behaviour policy and append every episode to a store.
 
-Each worker process owns one env and one segment writer. Episodes are buffered in memory and
-written whole at their end (the writer flushes a chunk per episode), so a killed worker loses at
-most its unfinished episode. Episode seeds derive from (recipe seed, task index, episode index),
-so the data does not depend on how many workers share the work. ``backend = "ray"`` runs the same
-per-worker loop (:func:`collect_jobs`) as Ray tasks instead (``costar_data.collect.ray_backend``).
+Each worker owns one env and one segment writer. Locally, the calling process is one of the
+workers and the others are spawned processes; all of them pull (task, episode) jobs from one
+shared queue, so the caller collects from the first second while the spawned workers start
+(about a second each: a fresh interpreter importing MuJoCo and torch), and a slow worker takes
+fewer jobs. Episodes are buffered in memory and written whole at their end (the writer flushes
+a chunk per episode), so a killed worker loses at most its unfinished episode. Episode seeds
+derive from (recipe seed, task index, episode index), so the data does not depend on how many
+workers share the work or which one ran an episode. ``backend = "ray"`` runs the same
+per-worker loop (:func:`collect_jobs`) on fixed shares as Ray tasks instead
+(``costar_data.collect.ray_backend``).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import json
 import multiprocessing as mp
 import queue
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -166,8 +171,9 @@ def run_episode(env: gymnasium.Env, policy: Policy, task: TaskSpec, seed: int,
     )
 
 
-def collect_jobs(recipe: Recipe, jobs: list[tuple[int, int]]) -> Iterator[EpisodeResult]:
-    """Collect ``jobs`` into one new segment of the recipe's store (one worker's share).
+def collect_jobs(recipe: Recipe, jobs: Iterable[tuple[int, int]]) -> Iterator[EpisodeResult]:
+    """Collect ``jobs`` into one new segment of the recipe's store (one worker's share, or the
+    jobs it pulls from a shared queue).
 
     Yields each episode once it is written; closing the generator early closes the segment with
     the episodes finished so far.
@@ -191,9 +197,15 @@ def collect_jobs(recipe: Recipe, jobs: list[tuple[int, int]]) -> Iterator[Episod
         env.close()
 
 
-def _worker_main(recipe: Recipe, jobs: list[tuple[int, int]], results: mp.Queue) -> None:
+def _pull(jobs: mp.Queue) -> Iterator[tuple[int, int]]:
+    """Jobs from the shared queue, up to an end marker (one per worker)."""
+    while (job := jobs.get()) is not None:
+        yield job
+
+
+def _worker_main(recipe: Recipe, jobs: mp.Queue, results: mp.Queue) -> None:
     try:
-        for episode in collect_jobs(recipe, jobs):
+        for episode in collect_jobs(recipe, _pull(jobs)):
             results.put(episode)
     except KeyboardInterrupt:
         pass
@@ -202,12 +214,52 @@ def _worker_main(recipe: Recipe, jobs: list[tuple[int, int]], results: mp.Queue)
     results.put(None)
 
 
+class _SpawnedWorkers:
+    """The spawned local workers and the queue their episodes come back on."""
+
+    def __init__(self, recipe: Recipe, jobs: mp.Queue, count: int) -> None:
+        context = mp.get_context("spawn")
+        self.results: mp.Queue = context.Queue()
+        self.processes = [
+            context.Process(target=_worker_main, args=(recipe, jobs, self.results), daemon=True)
+            for _ in range(count)
+        ]
+        for process in self.processes:
+            process.start()
+        self.running = count
+
+    def episodes(self, wait: bool) -> Iterator[EpisodeResult]:
+        """Episodes reported so far (``wait``: until every worker has finished)."""
+        while self.running:
+            try:
+                message = self.results.get(timeout=1.0) if wait else self.results.get_nowait()
+            except queue.Empty:
+                if not wait:
+                    return
+                if not any(p.is_alive() for p in self.processes):
+                    raise RuntimeError("a collector worker died without reporting") from None
+                continue
+            if message is None:
+                self.running -= 1
+            elif isinstance(message, str):
+                raise RuntimeError(message)
+            else:
+                yield message
+
+    def join(self) -> None:
+        for process in self.processes:
+            process.join(timeout=30)
+            if process.is_alive():
+                process.terminate()
+
+
 def collect(recipe: Recipe) -> Iterator[EpisodeResult]:
     """Run ``recipe``, yielding each finished episode as soon as it is stored.
 
-    Locally, one worker runs in this process; more run as spawned processes, each with its own
-    segment. Raises ``RuntimeError`` with the worker's one-line message if a worker fails; the ray
-    backend raises :class:`WorkersLostError` at the end when workers died and the others finished.
+    Locally, this process is one worker; more run as spawned processes, each with its own
+    segment, all pulling jobs from one queue. Raises ``RuntimeError`` with the worker's one-line
+    message if a worker fails; the ray backend raises :class:`WorkersLostError` at the end when
+    workers died and the others finished.
     """
     if recipe.backend == "ray":
         from costar_data.collect.ray_backend import collect_ray
@@ -220,34 +272,19 @@ def collect(recipe: Recipe) -> Iterator[EpisodeResult]:
         yield from collect_jobs(recipe, shares[0])
         return
     Store(recipe.store_path, create=True)  # fail here, not in every worker, on a bad path
-    context = mp.get_context("spawn")
-    results: mp.Queue = context.Queue()
-    processes = [
-        context.Process(target=_worker_main, args=(recipe, share, results), daemon=True)
-        for share in shares
-    ]
-    for process in processes:
-        process.start()
-    running = workers
+    jobs: mp.Queue = mp.get_context("spawn").Queue()
+    for job in jobs_for(recipe):
+        jobs.put(job)
+    for _ in range(workers):
+        jobs.put(None)
+    spawned = _SpawnedWorkers(recipe, jobs, workers - 1)
     try:
-        while running:
-            try:
-                message = results.get(timeout=1.0)
-            except queue.Empty:
-                if not any(p.is_alive() for p in processes):
-                    raise RuntimeError("a collector worker died without reporting") from None
-                continue
-            if message is None:
-                running -= 1
-            elif isinstance(message, str):
-                raise RuntimeError(message)
-            else:
-                yield message
+        for episode in collect_jobs(recipe, _pull(jobs)):
+            yield episode
+            yield from spawned.episodes(wait=False)
+        yield from spawned.episodes(wait=True)
     finally:
-        for process in processes:
-            process.join(timeout=30)
-            if process.is_alive():
-                process.terminate()
+        spawned.join()
 
 
 def collect_all(recipe: Recipe, progress: bool = True) -> CollectResult:

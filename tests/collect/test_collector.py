@@ -49,7 +49,9 @@ def test_worker_count_does_not_change_the_data(tmp_path: Path) -> None:
     collect_all(_recipe(tmp_path / "one", episodes=2), progress=False)
     collect_all(_recipe(tmp_path / "two", episodes=2, workers=2), progress=False)
     one, two = Store(tmp_path / "one"), Store(tmp_path / "two")
-    assert len(list((tmp_path / "two" / "segments").glob("*.mcap"))) == 2
+    # at most one segment per worker; so short a run may end in the parent before the spawned
+    # worker has started and pulled a job
+    assert 1 <= len(list((tmp_path / "two" / "segments").glob("*.mcap"))) <= 2
     for task in TASKS:
         a, b = one.episodes(task), two.episodes(task)
         assert sorted(a.column("return").to_pylist()) == sorted(b.column("return").to_pylist())
