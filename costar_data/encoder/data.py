@@ -7,10 +7,13 @@ the directory layout the store contract fixes (``segments/*.mcap``) for the fing
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 import torch
 
 from costar_data.encoder.errors import EncoderDataError
@@ -37,9 +40,10 @@ def open_store(path: str | Path) -> Store:
 
 
 def load_tasks(
-    store: Store, min_tasks: int = 2
+    store: Store, min_tasks: int = 2, segments: Collection[str] | None = None
 ) -> tuple[list[TaskSpec], list[dict[str, np.ndarray]]]:
-    """Every task of ``store`` that has transitions, and those transitions, read once.
+    """Every task of ``store`` that has transitions, and those transitions, read once
+    (``segments``: only those of these segment files).
 
     Raises:
         EncoderDataError: unreadable store, fewer than ``min_tasks`` tasks with data, or tasks
@@ -47,9 +51,14 @@ def load_tasks(
     """
     try:
         declared = store.tasks()
-        with_data = set(store.episodes().column("task").to_pylist())
+        rows = store.episodes()
+        if segments is not None:
+            rows = rows.filter(pc.is_in(rows.column("segment"), pa.array(sorted(segments),
+                                                                         pa.string())))
+        with_data = set(rows.column("task").to_pylist())
         tasks = [task for task in declared if task.id in with_data]
-        arrays = [store.load(task.id, fields=list(TOKEN_FIELDS)) for task in tasks]
+        arrays = [store.load(task.id, fields=list(TOKEN_FIELDS), segments=segments)
+                  for task in tasks]
     except StoreError as error:
         raise _data_error(store.path, error) from None
     if len(tasks) < min_tasks:

@@ -11,8 +11,8 @@ training and held-out windows, so held-out windows never overlap training ones.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -51,6 +51,16 @@ class _Pool:
     offset: torch.Tensor  # [n_tasks] int64 first position of each task in ``ends``
     count: torch.Tensor  # [n_tasks] int64 rows per task
     episodes: int  # episodes in this split, all tasks together
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """Per-row bookkeeping, in row order of the token tensor."""
+
+    start: np.ndarray  # int64 row of the row's episode start (one distinct value per episode)
+    t: np.ndarray  # int64 step within the episode
+    task: np.ndarray  # int64 index into task_ids
+    held: np.ndarray  # bool, row of a held-out episode
 
 
 def _sorted_task(arrays: Mapping[str, np.ndarray], task_id: str) -> dict[str, np.ndarray]:
@@ -129,6 +139,7 @@ class WindowSampler:
         self.task_ids = list(task_ids)
         self.window = window
         self.device = torch.device(device)
+        self._heldout_fraction, self._seed = heldout_fraction, seed
         first = np.asarray(arrays[0].get("obs", np.zeros((0, 0))))
         action = np.asarray(arrays[0].get("action", np.zeros((0, 0))))
         if first.ndim != 2 or action.ndim != 2:
@@ -136,9 +147,25 @@ class WindowSampler:
                                    f"[n, act_dim], got {first.shape} and {action.shape}")
         self.obs_dim, self.act_dim = int(first.shape[1]), int(action.shape[1])
 
+        tokens, rows = self._prepare(range(len(self.task_ids)), arrays, offset=0)
+        self.normaliser = normaliser or Normaliser.fit(tokens[torch.from_numpy(~rows.held)])
+        mean = torch.as_tensor(self.normaliser.mean)
+        if mean.shape != (tokens.shape[1],):
+            raise EncoderDataError(f"normaliser: statistics of {mean.shape[0]} features, the "
+                                   f"data has {tokens.shape[1]}")
+        self._rows = rows
+        self._size = len(rows.t)
+        self._buffer = self._normalise(tokens).contiguous().to(self.device)
+        self._arange = torch.arange(window, device=self.device)
+        self._index()
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def _prepare(self, task_indices: Iterable[int], arrays: Sequence[Mapping[str, np.ndarray]],
+                 offset: int) -> tuple[torch.Tensor, _Rows]:
+        """Raw tokens and row bookkeeping of some tasks' transitions, numbered from ``offset``."""
         tokens, starts, steps, tasks, held = [], [], [], [], []
-        offset = 0
-        for index, (task_id, raw) in enumerate(zip(self.task_ids, arrays, strict=True)):
+        for index, raw in zip(task_indices, arrays, strict=True):
+            task_id = self.task_ids[index]
             data = _sorted_task(raw, task_id)
             try:
                 tokens.append(token_matrix(data, self.obs_dim, self.act_dim, f"task {task_id}"))
@@ -147,33 +174,58 @@ class WindowSampler:
             starts.append(_episode_starts(data["episode"], data["t"], task_id) + offset)
             steps.append(data["t"])
             tasks.append(np.full(len(data["t"]), index, dtype=np.int64))
-            out = _heldout_episodes(data["episode"], heldout_fraction, seed, index, task_id)
+            out = _heldout_episodes(data["episode"], self._heldout_fraction, self._seed, index,
+                                    task_id)
             held.append(np.isin(data["episode"], out))
             offset += len(data["t"])
+        return torch.cat(tokens), _Rows(np.concatenate(starts), np.concatenate(steps),
+                                        np.concatenate(tasks), np.concatenate(held))
 
-        all_tokens = torch.cat(tokens)
-        is_held = np.concatenate(held)
-        self.normaliser = normaliser or Normaliser.fit(all_tokens[torch.from_numpy(~is_held)])
-        mean = torch.as_tensor(self.normaliser.mean)
-        std = torch.as_tensor(self.normaliser.std)
-        if mean.shape != (all_tokens.shape[1],):
-            raise EncoderDataError(f"normaliser: statistics of {mean.shape[0]} features, the "
-                                   f"data has {all_tokens.shape[1]}")
-        self._tokens = normalise(all_tokens, mean, std).contiguous().to(self.device)
-        self._start = torch.from_numpy(np.concatenate(starts)).to(self.device)
-        self._t = torch.from_numpy(np.concatenate(steps)).to(self.device)
-        self._row_task = torch.from_numpy(np.concatenate(tasks)).to(self.device)
-        self._arange = torch.arange(window, device=self.device)
-        row_task = np.concatenate(tasks)
-        episode_key = np.concatenate(starts)  # one distinct start row per episode
+    def _normalise(self, tokens: torch.Tensor) -> torch.Tensor:
+        return normalise(tokens, torch.as_tensor(self.normaliser.mean),
+                         torch.as_tensor(self.normaliser.std))
+
+    def _index(self) -> None:
+        """Device copies of the row bookkeeping and the per-split pools, after rows changed."""
+        rows = self._rows
+        self._tokens = self._buffer[:self._size]
+        self._start = torch.from_numpy(rows.start).to(self.device)
+        self._t = torch.from_numpy(rows.t).to(self.device)
+        self._row_task = torch.from_numpy(rows.task).to(self.device)
         self._pools = {
-            split: self._pool(rows, row_task, episode_key)
-            for split, rows in (("train", ~is_held), ("heldout", is_held))
+            split: self._pool(mask, rows.task, rows.start)
+            for split, mask in (("train", ~rows.held), ("heldout", rows.held))
         }
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def extend(self, task_ids: Sequence[str], arrays: Sequence[Mapping[str, np.ndarray]]) -> None:
+        """Add transitions of further episodes (of known tasks or new ones), normalised with the
+        sampler's statistics and split with its held-out fraction. The online loop's encoder
+        finetuning adds each epoch's new segments this way instead of reloading the store."""
+        indices = []
+        for task_id in task_ids:
+            if task_id not in self.task_ids:
+                self.task_ids.append(task_id)
+            indices.append(self.task_ids.index(task_id))
+        if not indices:
+            return
+        tokens, rows = self._prepare(indices, arrays, offset=self._size)
+        new = self._normalise(tokens).to(self.device)
+        end = self._size + new.shape[0]
+        if end > self._buffer.shape[0]:  # grow by doubling: amortised O(1) per added row
+            grown = self._buffer.new_empty((max(end, 2 * self._buffer.shape[0]), new.shape[1]))
+            grown[:self._size] = self._buffer[:self._size]
+            self._buffer = grown
+        self._buffer[self._size:end] = new
+        self._size = end
+        self._rows = _Rows(**{f.name: np.concatenate([getattr(self._rows, f.name),
+                                                      getattr(rows, f.name)])
+                              for f in fields(_Rows)})
+        self._index()
 
     def _pool(self, rows: np.ndarray, row_task: np.ndarray, episode_key: np.ndarray) -> _Pool:
         ends = np.flatnonzero(rows)
+        # grouped by task (rows are task-major per added batch, so this sort merges few runs)
+        ends = ends[np.argsort(row_task[ends], kind="stable")]
         count = np.bincount(row_task[ends], minlength=len(self.task_ids))
         offset = np.concatenate([[0], np.cumsum(count)[:-1]])
         return _Pool(

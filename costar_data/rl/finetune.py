@@ -1,10 +1,12 @@
 """Encoder finetuning inside the online loop: InfoNCE on the growing store, once per epoch.
 
-Each epoch rebuilds the window sampler from the whole store (the offline segments and every
-segment the loop has added so far), keeping the checkpoint's normalisation statistics so z keeps
-its meaning, and takes ``steps`` ``contrastive_step`` updates. The finetuned encoder is saved
-after each epoch; its sha256 tags the next epoch's segment, so every stored rollout names an
-encoder file that exists.
+Each epoch draws from every transition in the store (the offline segments and every segment the
+loop has added so far), normalised with the checkpoint's statistics so z keeps its meaning, and
+takes ``steps`` ``contrastive_step`` updates. The window sampler is built from the store once and
+then only extended with the segments that appeared since (``Store.load(segments=...)``,
+``WindowSampler.extend``), so an epoch's cost does not grow with the store. The finetuned encoder
+is saved after each epoch; its sha256 tags the next epoch's segments, so every stored rollout
+names an encoder file that exists.
 """
 
 from __future__ import annotations
@@ -14,12 +16,9 @@ from typing import Any
 
 import torch
 
-from costar_data.encoder import (
-    SafeTaskEncoder,
-    contrastive_step,
-    save_checkpoint,
-    store_sampler,
-)
+from costar_data.encoder import SafeTaskEncoder, contrastive_step, save_checkpoint
+from costar_data.encoder.data import load_tasks
+from costar_data.encoder.windows import WindowSampler
 from costar_data.store import Store
 
 
@@ -40,11 +39,28 @@ class EncoderFinetuner:
         self.encoder, self.store = encoder, store
         self.steps, self.groups, self.seed = steps, groups, seed
         self.optimizer = torch.optim.AdamW(encoder.parameters(), lr=lr)
+        self._sampler: WindowSampler | None = None
+        self._seen: set[str] = set()  # segments whose episodes the sampler holds
+
+    def _current_sampler(self) -> WindowSampler:
+        """The sampler over every closed segment: built once, then extended with new ones."""
+        segments = set(self.store.episodes().column("segment").to_pylist())
+        new = segments - self._seen
+        if self._sampler is None:
+            tasks, arrays = load_tasks(self.store, segments=new)
+            self._sampler = WindowSampler([t.id for t in tasks], arrays,
+                                          self.encoder.config.window, 0.0, self.seed,
+                                          self.encoder.normaliser)
+        elif new:
+            tasks, arrays = load_tasks(self.store, min_tasks=0, segments=new)
+            self._sampler.extend([t.id for t in tasks], arrays)
+        self._seen = segments
+        return self._sampler
 
     def epoch(self, epoch: int) -> dict[str, float]:
         """``steps`` InfoNCE updates on windows of the current store; returns mean scalars."""
-        tasks, sampler = store_sampler(self.store, self.encoder.config.window, 0.0,
-                                       self.seed + epoch, normaliser=self.encoder.normaliser)
+        sampler = self._current_sampler()
+        sampler.generator.manual_seed(self.seed + epoch)
         totals = {"loss": 0.0, "mi_bound": 0.0, "accuracy": 0.0}
         for _ in range(self.steps):
             stats = contrastive_step(self.encoder, self.optimizer,
@@ -54,7 +70,7 @@ class EncoderFinetuner:
             totals["accuracy"] += stats.accuracy
         self.encoder.eval()
         out = {f"encoder/{k}": v / max(self.steps, 1) for k, v in totals.items()}
-        out["encoder/tasks"] = float(len(tasks))
+        out["encoder/tasks"] = float(sampler.n_tasks)
         return out
 
     def save(self, path: Path) -> str:

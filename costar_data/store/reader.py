@@ -131,13 +131,16 @@ class Store:
     # --- reading transitions ------------------------------------------------------------------
 
     def load(self, task_id: str | Sequence[str] | None = None,
-             fields: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+             fields: Sequence[str] | None = None,
+             segments: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """All transitions of the chosen tasks as numpy arrays, in episodes() row order.
 
         Args:
             task_id: one task id, several, or None for the whole store.
             fields: subset of obs, action, reward, next_obs, cost, threshold, terminated,
                 truncated (default all).
+            segments: only episodes of these segment files (names as in ``episodes()``),
+                e.g. the ones added since a reader last looked; None for all.
 
         Returns:
             dict of float32 arrays (obs/next_obs [N, obs_dim], action [N, act_dim], others [N]),
@@ -146,6 +149,9 @@ class Store:
         """
         fields = _check_fields(fields)
         rows = self.episodes(task_id)
+        if segments is not None:
+            rows = rows.filter(pc.is_in(rows.column("segment"),
+                                        pa.array(sorted(segments), pa.string())))
         dims = _dims(rows, fields, self.path)
         steps = rows.column("steps").to_numpy().astype(np.int64)
         starts = np.concatenate([[0], np.cumsum(steps)])

@@ -113,3 +113,39 @@ def test_bad_data_raises_one_line_errors(train_tasks: list[TaskSpec], make_array
     no_heldout = _sampler(train_tasks, arrays, heldout_fraction=0.0)
     with pytest.raises(EncoderDataError, match="no heldout transitions"):
         no_heldout.sample_windows("heldout", 1)
+
+
+def _all_windows(sampler: WindowSampler, split: str = "train") -> dict[str, set[tuple]]:
+    """Per task id, every window the split can draw, as tuples of row codes."""
+    pool = sampler._pool_of(split)
+    out = {}
+    for i, task_id in enumerate(sampler.task_ids):
+        start = int(pool.offset[i])
+        batch = sampler._gather(pool.ends[start:start + int(pool.count[i])])
+        codes, mask = _codes(batch.tokens), batch.mask.numpy()
+        out[task_id] = {tuple(c[m]) for c, m in zip(codes, mask, strict=True)}
+    return out
+
+
+def test_extend_matches_building_from_all_rows(train_tasks: list[TaskSpec], make_arrays) -> None:
+    first = make_arrays(train_tasks[:2], episodes=2)
+    later = make_arrays(train_tasks[1:], episodes=3, seed=1)  # task 1 grows; 2, 3 are new
+    grown = _sampler(train_tasks[:2], first, heldout_fraction=0.0)  # as finetuning builds it
+    for _ in range(2):  # the second extend makes the token buffer grow past its first doubling
+        grown.extend([t.id for t in train_tasks[1:]], later)
+
+    batches = [(train_tasks[:2], first), (train_tasks[1:], later), (train_tasks[1:], later)]
+    merged = []
+    for task in train_tasks:  # each task's rows of every batch, episode ids kept distinct
+        parts = [dict(a, episode=a["episode"] + 1000 * n)
+                 for n, (tasks, arrays) in enumerate(batches)
+                 for t, a in zip(tasks, arrays, strict=True) if t == task]
+        merged.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
+    whole = _sampler(train_tasks, merged, heldout_fraction=0.0)
+
+    assert grown.task_ids == whole.task_ids == [t.id for t in train_tasks]
+    assert grown.steps("train") == whole.steps("train") == (2 * 2 + 2 * 3 * 3) * STEPS
+    assert grown.episodes("train") == whole.episodes("train") == 4 + 18
+    assert _all_windows(grown) == _all_windows(whole)
+    pairs = grown.sample_pairs(8, 4)  # every problem spans old and new tasks
+    assert set(pairs.anchor.task.flatten().tolist()) == set(range(4))

@@ -11,9 +11,11 @@ import pytest
 import torch
 
 import costar_data.rl.loop as loop_module
+from costar_data.collect import Recipe, collect_all
 from costar_data.encoder import load
 from costar_data.rl.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.rl.config import RLConfig
+from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.finetune_cli import main as finetune_main
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.store import Store
@@ -144,3 +146,24 @@ def test_finetune_run_resumes_with_its_finetuned_encoder(tmp_path, encoder_path)
     assert set(second.column("encoder_hash").to_pylist()) == {tuned.hash}
     with (tmp_path / "run" / "progress.csv").open() as f:
         assert [int(r["epoch"]) for r in csv.DictReader(f)] == [1, 2]
+
+
+def test_finetuner_reads_only_the_segments_added_since_its_last_epoch(tmp_path, encoder_path):
+    recipe = {"env": "PointGoal", "tasks": ("PointGoal:A:tau=20", "PointGoal:B:tau=25"),
+              "episodes": 2, "store": str(tmp_path / "store")}
+    collect_all(Recipe(**recipe), progress=False)
+    store = Store(tmp_path / "store")
+    finetuner = EncoderFinetuner(load(encoder_path), store, steps=1, lr=1e-4, groups=2, seed=0)
+    first = finetuner.epoch(0)
+    chunks = store.read_stats.chunks
+    assert first["encoder/tasks"] == 2.0 and chunks == 4  # one chunk per episode
+
+    assert finetuner.epoch(1)["encoder/tasks"] == 2.0
+    assert store.read_stats.chunks == chunks  # nothing new: nothing read
+    collect_all(Recipe(**recipe | {"seed": 1, "episodes": 1,
+                                   "tasks": ("PointGoal:B:tau=25", "PointGoal:A>B@500:tau=30")}),
+                progress=False)
+    third = finetuner.epoch(2)
+    assert store.read_stats.chunks == chunks + 2  # only the new segment's two episodes
+    assert third["encoder/tasks"] == 3.0
+    assert finetuner._sampler is not None and finetuner._sampler.steps("train") == 6 * 1000
