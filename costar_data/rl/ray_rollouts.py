@@ -58,8 +58,8 @@ class _RolloutActor:
     def collect(self, generation: int, policy: dict[str, torch.Tensor],
                 encoder: dict[str, torch.Tensor] | None) -> Iterator[int | WorkerEpoch]:
         """Load the broadcast weights, then roll out one epoch (streamed to the learner)."""
-        # Sampled actions depend on (seed, epoch, first env) alone: a resumed run redoes an
-        # epoch with the same draws, however many epochs this actor has run before.
+        # Sampled actions depend on (seed, epoch, first env) alone, not on this actor's past:
+        # a run is reproducible for a given --workers, and no two workers share draws.
         entropy = (self.spec.seed, generation, self.spec.first_env)
         torch.manual_seed(int(np.random.SeedSequence(entropy).generate_state(1)[0]))
         self.worker.stepper.ac.load_state_dict(policy)
