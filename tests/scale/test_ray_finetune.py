@@ -194,6 +194,17 @@ def test_killed_rollout_worker_stops_in_one_line_and_resume_completes(
     assert float(load_checkpoint(result.checkpoint)["policy"]["norm.count"]) == 3 * epoch
 
 
+def test_a_local_run_resumes_on_ray_workers(ray_cluster: LocalRay, tmp_path: Path) -> None:
+    first = _cfg(tmp_path, "run", steps=EPOCH)  # one epoch, locally
+    train(first)
+    resumed = train(LoopConfig(**{**first.to_dict(), "rl": first.rl, "steps": 2 * EPOCH,
+                                  "resume": True, "backend": "ray", "workers": 2}))
+    assert resumed.epochs == 2 and len(resumed.segments) == 1 + 2  # 1 local, then 2 workers
+    generations = Counter(Store(first.store).episodes().column("generation").to_pylist())
+    assert generations == {1: 6, 2: 6}
+    assert float(load_checkpoint(resumed.checkpoint)["policy"]["norm.count"]) == 2 * EPOCH
+
+
 def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "costar_data.rl.finetune_cli", *args],
                           capture_output=True, text=True, timeout=300, env=env)
