@@ -3,7 +3,7 @@
 Each worker owns one env and one segment writer. Locally, the calling process is one of the
 workers and the others are spawned processes; all of them pull (task, episode) jobs from one
 shared queue, so the caller collects from the first second while the spawned workers start
-(about a second each: a fresh interpreter importing MuJoCo and torch), and a slow worker takes
+(a fresh interpreter importing the collector and MuJoCo: ~0.4 s here), and a slow worker takes
 fewer jobs. Episodes are buffered in memory and written whole at their end (the writer flushes
 a chunk per episode), so a killed worker loses at most its unfinished episode. Episode seeds
 derive from (recipe seed, task index, episode index), so the data does not depend on how many

@@ -12,8 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 import torch
 
 from costar_data.encoder.errors import EncoderDataError
@@ -51,11 +49,7 @@ def load_tasks(
     """
     try:
         declared = store.tasks()
-        rows = store.episodes()
-        if segments is not None:
-            rows = rows.filter(pc.is_in(rows.column("segment"), pa.array(sorted(segments),
-                                                                         pa.string())))
-        with_data = set(rows.column("task").to_pylist())
+        with_data = set(store.episodes(segments=segments).column("task").to_pylist())
         tasks = [task for task in declared if task.id in with_data]
         arrays = [store.load(task.id, fields=list(TOKEN_FIELDS), segments=segments)
                   for task in tasks]

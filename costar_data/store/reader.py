@@ -103,12 +103,18 @@ class Store:
         """Every task declared by a segment of the store, sorted by id."""
         return self.catalog().tasks()
 
-    def episodes(self, task_id: str | Sequence[str] | None = None) -> pa.Table:
+    def episodes(self, task_id: str | Sequence[str] | None = None,
+                 segments: Iterable[str] | None = None) -> pa.Table:
         """One row per episode: segment, task, episode, steps, return, cost, threshold,
         violated, policy, generation, encoder_hash, env, obs_dim, act_dim, chunk_offset,
         chunk_length, and ``row`` (position in the unfiltered table; ``load()['episode']``).
+        ``segments``: only episodes of these segment files (None: all).
         """
-        return self._select(self.catalog(), task_id)
+        rows = self._select(self.catalog(), task_id)
+        if segments is None:
+            return rows
+        return rows.filter(pc.is_in(rows.column("segment"),
+                                    pa.array(sorted(segments), pa.string())))
 
     def _select(self, catalog: Catalog, task_id: str | Sequence[str] | None) -> pa.Table:
         table = catalog.table.append_column("row", pa.array(np.arange(catalog.table.num_rows)))
@@ -148,10 +154,7 @@ class Store:
             (step within the episode).
         """
         fields = _check_fields(fields)
-        rows = self.episodes(task_id)
-        if segments is not None:
-            rows = rows.filter(pc.is_in(rows.column("segment"),
-                                        pa.array(sorted(segments), pa.string())))
+        rows = self.episodes(task_id, segments)
         dims = _dims(rows, fields, self.path)
         steps = rows.column("steps").to_numpy().astype(np.int64)
         starts = np.concatenate([[0], np.cumsum(steps)])
