@@ -3,6 +3,10 @@
 It is built from the segments' summary sections, metadata and the EpisodeSummary message at the
 head of each chunk, and is never the only copy of anything: a missing, stale or corrupt catalog is
 rebuilt, and only segments whose name, size or mtime changed are scanned again.
+
+A closed segment that cannot be indexed (truncated, bad CRC, ...) stops the load with one line
+naming it and the two ways on: ``costar-data recover`` (salvages its whole episodes, sets the file
+aside) or ``skip_damaged=True``, which leaves it out and lists it in ``Catalog.damaged``.
 """
 
 from __future__ import annotations
@@ -10,7 +14,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -19,7 +23,7 @@ import pyarrow.parquet as pq
 from costar_data.store.errors import CorruptSegmentError, DimensionError, StoreError
 from costar_data.store.records import EpisodeSummary
 from costar_data.store.segment import SegmentFile
-from costar_data.store.writer import SEGMENT_SUFFIX
+from costar_data.store.writer import PARTIAL_SUFFIX, SEGMENT_SUFFIX
 from costar_data.tasks import TaskSpec
 
 CATALOG_FILE = "catalog.parquet"
@@ -63,6 +67,8 @@ class Catalog:
 
     table: pa.Table
     segments: dict[str, SegmentEntry]
+    # segments left out because they cannot be read (name -> problem); only with skip_damaged
+    damaged: dict[str, str] = field(default_factory=dict)
 
     def tasks(self) -> list[TaskSpec]:
         ids = {t for entry in self.segments.values() for t in entry.tasks}
@@ -77,6 +83,19 @@ def segment_names(segments_dir: Path) -> dict[str, tuple[int, int]]:
             stat = entry.stat()
             out[entry.name] = (stat.st_size, stat.st_mtime_ns)
     return out
+
+
+def partial_names(segments_dir: Path) -> dict[str, int]:
+    """Unfinished ``.partial`` segments (name -> size in bytes): being written, or left by a
+    writer that stopped; the catalog never reads them."""
+    return {p.name: p.stat().st_size for p in sorted(segments_dir.glob("*" + PARTIAL_SUFFIX))
+            if not p.name.startswith(".")}
+
+
+def damaged_hint(root: Path) -> str:
+    """What to do about a damaged segment, for the end of its one-line error."""
+    return (f"`costar-data recover {root}` salvages its whole episodes and moves the file to "
+            f"segments/.recovered/; or open the store with skip_damaged=True to go on without it")
 
 
 def scan_segment(path: Path) -> tuple[SegmentEntry, list[dict[str, object]]]:
@@ -141,15 +160,19 @@ def _write(path: Path, table: pa.Table, entries: dict[str, SegmentEntry]) -> Non
         tmp.unlink(missing_ok=True)
 
 
-def load_catalog(root: Path, previous: Catalog | None = None) -> Catalog:
+def load_catalog(root: Path, previous: Catalog | None = None,
+                 skip_damaged: bool = False) -> Catalog:
     """The up-to-date catalog of the store at ``root``, rescanning only changed segments.
 
     Args:
         root: the store directory.
         previous: a catalog held in memory from an earlier call (saves re-reading the file).
+        skip_damaged: leave unreadable segments out (listed in ``Catalog.damaged``) instead of
+            raising.
 
     Raises:
-        StoreError: a segment is unreadable (naming it), or one env has two observation sizes.
+        StoreError: a segment is unreadable (naming it and what to do), unless
+            ``skip_damaged``; or one env has two observation sizes.
     """
     on_disk = segment_names(root / SEGMENTS_DIR)
     if previous is not None:
@@ -162,19 +185,28 @@ def load_catalog(root: Path, previous: Catalog | None = None) -> Catalog:
             del entries[name]
             tables.pop(name, None)
             changed = True
+    damaged: dict[str, str] = {}
     for name in on_disk:
         if name not in entries:
-            entry, rows = scan_segment(root / SEGMENTS_DIR / name)
+            try:
+                entry, rows = scan_segment(root / SEGMENTS_DIR / name)
+            except StoreError as exc:
+                if not skip_damaged:
+                    raise type(exc)(f"{exc.problem}; {damaged_hint(root)}",
+                                    exc.path or root / SEGMENTS_DIR / name) from None
+                damaged[name] = exc.problem
+                continue
             entries[name] = entry
             tables[name] = pa.Table.from_pylist(rows, schema=CATALOG_SCHEMA)
             changed = True
+    on_disk = {name: stat for name, stat in on_disk.items() if name not in damaged}
     entries = {name: entries[name] for name in on_disk}
     parts = [tables.get(name, CATALOG_SCHEMA.empty_table()) for name in on_disk]
     table = pa.concat_tables(parts) if parts else CATALOG_SCHEMA.empty_table()
     _check_dims(root, table)
     if changed or not (root / CATALOG_FILE).exists():
         _write(root / CATALOG_FILE, table, entries)
-    return Catalog(table.select(CATALOG_SCHEMA.names), entries)
+    return Catalog(table.select(CATALOG_SCHEMA.names), entries, damaged)
 
 
 def _split(table: pa.Table) -> dict[str, pa.Table]:

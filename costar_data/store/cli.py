@@ -1,7 +1,10 @@
 """``costar-data``: inspect, verify, recover and export trajectory stores.
 
 A thin shell over the library: every subcommand is one call into ``costar_data.store``. Problems
-print one line, ``costar-data: error: <file>: <problem>``, and exit with status 1; no tracebacks.
+print one line, ``costar-data: error: <file>: <problem>``, and exit with status 1 (2 for a bad
+command line, as argparse does; 130 on Ctrl-C); no tracebacks. ``info`` still reports the healthy
+segments of a store with damaged ones, names each damaged file, and lists unfinished ``.partial``
+segments with a pointer at ``recover``.
 """
 
 from __future__ import annotations
@@ -13,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from costar_data.store.catalog import partial_names
 from costar_data.store.errors import StoreError
 from costar_data.store.export import export_parquet
 from costar_data.store.reader import Store
-from costar_data.store.recovery import recover_store
+from costar_data.store.recovery import RecoveryResult, partial_in_use, recover_store
 from costar_data.store.verify import verify_file, verify_store
 
 PROG = "costar-data"
@@ -31,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="per-task table of episodes, steps, return, cost, τ",
                           description="Print one row per task: episodes, steps, mean return, "
                                       "mean cost, τ, violation rate (cost > τ) and bytes on disk, "
-                                      "then a totals line.")
+                                      "then a totals line, unfinished .partial segments and "
+                                      "damaged segments (left out of the table; exit 1).")
     info.add_argument("store", type=Path, help="store directory (holds segments/)")
 
     verify = sub.add_parser("verify", help="read and check every record of a store or segment",
@@ -53,13 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("store", type=Path, help="store directory")
     export.add_argument("out", type=Path, help="output file (written aside, then renamed)")
     export.add_argument("--format", choices=["parquet"], default="parquet",
-                        help="output format (only parquet for now)")
+                        help="output format (default: parquet, the only one for now)")
     export.add_argument("--task", action="append", default=None, metavar="TASK_ID",
                         help="export only this task id (repeat for several; default all)")
     return parser
 
 
-def _info(store: Store) -> None:
+def _info(path: Path) -> int:
+    store = Store(path, skip_damaged=True)
     rows = store.episodes()
     columns = {c: rows.column(c).to_numpy() for c in ("steps", "return", "cost", "threshold",
                                                       "violated", "chunk_length")}
@@ -77,6 +83,29 @@ def _info(store: Store) -> None:
     for line in [header, *lines, total]:
         print("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
                         for i, (c, w) in enumerate(zip(line, widths, strict=True))))
+    _unfinished(store)
+    damaged = store.catalog().damaged
+    for name, problem in damaged.items():
+        print(f"{PROG}: error: {store.segments_dir / name}: {problem} (left out of the table "
+              f"above; `{PROG} recover {store.path}` salvages its whole episodes)",
+              file=sys.stderr)
+    return 1 if damaged else 0
+
+
+def _unfinished(store: Store) -> None:
+    """The .partial segments the table does not count, and what to do about them."""
+    partials = partial_names(store.segments_dir)
+    if not partials:
+        return
+    stopped = [name for name in partials if _stopped(store.segments_dir / name)]
+    print(f"unfinished: {len(partials)} .partial segments ({sum(partials.values())} bytes), "
+          f"not counted above:")
+    for name, size in partials.items():
+        state = "left by a writer that stopped" if name in stopped else "being written"
+        print(f"  {name}  {size} bytes  {state}")
+    if stopped:
+        print(f"`{PROG} recover {store.path}` salvages the whole episodes of the "
+              f"{len(stopped)} left by stopped writers")
 
 
 def _row(name: str, n: int, columns: dict[str, np.ndarray], m: np.ndarray) -> tuple[str, ...]:
@@ -87,6 +116,14 @@ def _row(name: str, n: int, columns: dict[str, np.ndarray], m: np.ndarray) -> tu
     return (name, str(n), str(int(columns["steps"][m].sum())),
             f"{columns['return'][m].mean():.3f}", f"{columns['cost'][m].mean():.3f}", tau,
             f"{columns['violated'][m].mean():.1%}", str(int(columns["chunk_length"][m].sum())))
+
+
+def _stopped(partial: Path) -> bool:
+    """True for a .partial no live writer holds (one closed meanwhile counts as live)."""
+    try:
+        return not partial_in_use(partial)
+    except FileNotFoundError:
+        return False
 
 
 def _verify(target: Path) -> int:
@@ -117,19 +154,32 @@ def _recover(store: Store) -> int:
             print(f"skip {r.partial}: in use by a live writer")
             continue
         into = f" into {r.segment.name}" if r.segment else ""
-        print(f"recovered {r.partial.name}: kept {r.kept} episodes{into}, lost {r.lost} "
-              f"({r.stopped}); original moved to {r.moved_to}")
+        print(f"recovered {r.partial.name}: kept {r.kept} episodes{into}; {_lost(r)}; "
+              f"original moved to {r.moved_to}")
     kept = sum(r.kept for r in results)
-    lost = sum(r.lost for r in results)
-    print(f"{len(results)} segments to recover: kept {kept} episodes, lost {lost}")
+    cut = [r for r in results if r.unread_bytes]
+    lost = sum(r.lost for r in results if not r.unread_bytes)
+    tail = (f"; {len(cut)} cut short, each losing everything after its last readable byte "
+            f"(at least one episode each)" if cut else "")
+    print(f"{len(results)} segments to recover: kept {kept} episodes, lost {lost} seen "
+          f"incomplete{tail}")
     return 0
+
+
+def _lost(r: RecoveryResult) -> str:
+    """What was lost, saying only what the file shows: a cut-off file hides how much."""
+    if not r.unread_bytes:
+        return f"lost {r.lost} episodes seen incomplete ({r.stopped})"
+    return (f"lost at least {r.lost} episode{'s' if r.lost != 1 else ''}: the last "
+            f"{r.unread_bytes} bytes cannot be read ({r.stopped}), and how many episodes they "
+            f"held is not recorded anywhere")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "info":
-            _info(Store(args.store))
+            return _info(args.store)
         elif args.command == "verify":
             return _verify(args.target)
         elif args.command == "recover":

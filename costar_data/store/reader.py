@@ -3,7 +3,9 @@
 Every query first refreshes the catalog (a directory listing and a stat per segment; changed
 segments are rescanned), so episodes closed by concurrent writers show up on the next call, and
 ``.partial`` files are never read. Reads go chunk by chunk through the catalog's chunk offsets, so
-a per-task read opens only that task's chunks.
+a per-task read opens only that task's chunks. A damaged closed segment stops every query with one
+line naming it, unless the store was opened with ``skip_damaged=True`` (never silently: the
+segments left out are in ``store.catalog().damaged``).
 """
 
 from __future__ import annotations
@@ -51,13 +53,17 @@ class Store:
     Args:
         path: the store directory.
         create: make the directory (and ``segments/``) if missing.
+        skip_damaged: read the store without segments that cannot be indexed (truncated, bad
+            CRC, ...) instead of raising; they are listed in ``catalog().damaged``.
 
     Raises:
         NotAStoreError: ``path`` has no ``segments/`` directory and ``create`` is false.
     """
 
-    def __init__(self, path: str | Path, create: bool = False) -> None:
+    def __init__(self, path: str | Path, create: bool = False,
+                 skip_damaged: bool = False) -> None:
         self.path = Path(path)
+        self.skip_damaged = skip_damaged
         self.segments_dir = self.path / SEGMENTS_DIR
         if create:
             self.segments_dir.mkdir(parents=True, exist_ok=True)
@@ -96,7 +102,7 @@ class Store:
 
     def catalog(self) -> Catalog:
         """The refreshed catalog (rescans segments added or changed since the last call)."""
-        self._catalog = load_catalog(self.path, self._catalog)
+        self._catalog = load_catalog(self.path, self._catalog, self.skip_damaged)
         return self._catalog
 
     def tasks(self) -> list[TaskSpec]:

@@ -21,10 +21,10 @@ from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Chunk, Header, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from costar_data.store.catalog import segment_names
-from costar_data.store.errors import CorruptSegmentError, StoreError
+from costar_data.store.catalog import scan_segment, segment_names
+from costar_data.store.errors import StoreError
 from costar_data.store.records import EpisodeData, EpisodeSummary, TransitionBlock
-from costar_data.store.segment import READ_ERRORS, SegmentFile
+from costar_data.store.segment import READ_ERRORS
 from costar_data.store.writer import (
     PARTIAL_SUFFIX,
     PROFILE,
@@ -45,11 +45,14 @@ class RecoveryResult:
 
     partial: Path  # the .partial file as found
     kept: int  # whole episodes rewritten into `segment`
-    lost: int  # episodes seen incomplete, plus damaged chunks (each an episode being written)
+    # episodes seen incomplete, plus one for a damaged chunk: exact when `unread_bytes` is 0,
+    # otherwise a lower bound (the unreadable tail may have held any number of episodes)
+    lost: int
     stopped: str  # where and why reading stopped ('end of file' when nothing was cut off)
     segment: Path | None = None  # the new closed segment (None when nothing was kept)
     moved_to: Path | None = None  # where the original now lies (None when it was in use)
     in_use: bool = False  # still locked by a live writer: left untouched
+    unread_bytes: int = 0  # bytes after the point where reading stopped (0: read to the end)
 
 
 def partial_in_use(path: Path) -> bool:
@@ -69,8 +72,8 @@ def recover_store(segments_dir: Path) -> list[RecoveryResult]:
     targets = sorted(segments_dir.glob("*" + PARTIAL_SUFFIX))
     for name in segment_names(segments_dir):
         try:
-            SegmentFile(segments_dir / name).close()
-        except CorruptSegmentError:
+            scan_segment(segments_dir / name)  # what the catalog reads: anything it refuses
+        except StoreError:
             targets.append(segments_dir / name)
     return [recover_partial(p) for p in targets]
 
@@ -102,7 +105,8 @@ def recover_partial(partial: Path) -> RecoveryResult:
             writer.write_episode(episode)
             kept += 1
         segment = writer.close() if writer is not None else None
-    return RecoveryResult(partial, kept, salvage.lost, salvage.stopped, segment, moved)
+    return RecoveryResult(partial, kept, salvage.lost, salvage.stopped, segment, moved,
+                          unread_bytes=salvage.unread_bytes)
 
 
 def _move_aside(partial: Path) -> Path:
@@ -125,6 +129,7 @@ class _Salvage:
         self.tasks: dict[str, TaskSpec] = {}
         self.lost = 0
         self.stopped = "end of file"
+        self.unread_bytes = 0
         self._segment: dict[str, str] | None = None
         self._topics: dict[int, str] = {}
         self._pending: dict[tuple[str, int], tuple[EpisodeSummary | None,
@@ -149,7 +154,8 @@ class _Salvage:
                 break
             except (StoreError, *READ_ERRORS) as exc:
                 self.stopped = f"stopped at byte {offset}: {_describe(exc)}"
-                self.lost += 1 if offset < _size(self._file) else 0
+                self.unread_bytes = max(0, _size(self._file) - offset)
+                self.lost += 1 if self.unread_bytes else 0
                 break
             if self._segment is None:
                 self.stopped = f"stopped at byte {offset}: chunk before the costar.segment record"
