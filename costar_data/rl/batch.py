@@ -20,9 +20,10 @@ class Batch:
     action: torch.Tensor  # [B, act_dim] sampled action (before clipping to the action space)
     logp: torch.Tensor  # [B] log π_old(a|s) at collection time
     adv_r: torch.Tensor  # [B] reward advantage (standardised if configured)
-    adv_c: torch.Tensor  # [B] cost advantage (standardised if configured)
+    adv_c: torch.Tensor  # [B] cost advantage (centred if configured, never rescaled)
     target_r: torch.Tensor  # [B] reward-critic regression target (λ-return)
     target_c: torch.Tensor  # [B] cost-critic regression target (λ-return)
+    task: torch.Tensor  # [B] int64 index of the sample's task in the suite (its constraint)
 
     def __post_init__(self) -> None:
         n = self.x.shape[0]
@@ -33,6 +34,13 @@ class Batch:
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
+
+    def per_sample(self, per_task: torch.Tensor) -> torch.Tensor:
+        """A per-task tensor ``[n_tasks, ...]`` read out for every sample's task."""
+        if len(self) and (int(self.task.min()) < 0 or int(self.task.max()) >= len(per_task)):
+            raise ValueError(f"Batch.task: indices {int(self.task.min())}..{int(self.task.max())}"
+                             f", expected 0..{len(per_task) - 1} (tasks of the suite)")
+        return per_task[self.task]
 
     def index(self, idx: torch.Tensor) -> Batch:
         """The rows ``idx`` of every field."""
@@ -52,5 +60,10 @@ class Batch:
 
 
 def standardize(x: torch.Tensor) -> torch.Tensor:
-    """Zero mean, unit std (OmniSafe's standardized_*_adv); a constant vector maps to zeros."""
+    """Zero mean, unit std (OmniSafe's standardized_rew_adv); a constant vector maps to zeros."""
     return (x - x.mean()) / (x.std(unbiased=False) + 1e-8)
+
+
+def center(x: torch.Tensor) -> torch.Tensor:
+    """Zero mean, scale kept (OmniSafe's standardized_cost_adv: "AdvC is only centered")."""
+    return x - x.mean()

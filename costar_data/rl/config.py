@@ -3,7 +3,9 @@
 Defaults follow OmniSafe's on-policy configs (PKU-Alignment/omnisafe,
 ``omnisafe/configs/on-policy/OnCRPO.yaml`` and ``CUP.yaml``), cited per field. Two deliberate
 departures, both because tasks here carry their own threshold τ instead of one ``cost_limit``:
-the constraint is "recent episodes' mean of (cost − own τ)", and there is no ``cost_limit`` field.
+each task id is its own constraint, judged by its own recent episodes' mean of (cost − τ)
+(``constraint="task"``; ``"pooled"`` is the ablation that judges all tasks together), and there is
+no ``cost_limit`` field.
 
 OmniSafe's ``OnCRPO`` class derives from PPO although its config carries ``cg_iters`` and
 ``cg_damping``; CRPO here takes the natural-gradient (TRPO-style) step that Xu et al. 2021 and the
@@ -15,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from typing import Any
+
+CONSTRAINT_RULES = ("task", "pooled")
 
 
 def option(default: Any, doc: str, choices: tuple[str, ...] | None = None) -> Any:
@@ -38,8 +42,9 @@ class RLConfig:
     lam_c: float = option(0.95, "GAE λ for the cost advantage; OnCRPO.yaml lam_c")
     standardize_reward_adv: bool = option(True, "zero-mean unit-std reward advantages; "
                                             "OnCRPO.yaml standardized_rew_adv")
-    standardize_cost_adv: bool = option(True, "zero-mean unit-std cost advantages; "
-                                          "OnCRPO.yaml standardized_cost_adv")
+    center_cost_adv: bool = option(True, "zero-mean cost advantages, not rescaled (OmniSafe's "
+                                     "buffer only centres A_c); OnCRPO.yaml "
+                                     "standardized_cost_adv")
     obs_normalize: bool = option(True, "running mean/std normalisation of the network input "
                                    "concat(s, context); OnCRPO.yaml obs_normalize")
 
@@ -69,11 +74,18 @@ class RLConfig:
     line_search_steps: int = option(15, "backtracking steps before giving up; OmniSafe TRPO")
     line_search_decay: float = option(0.8, "step shrink factor per backtrack; OmniSafe TRPO")
 
-    # --- CRPO switch ---------------------------------------------------------------------------
-    distance: float = option(2.0, "η: cost step when recent mean(cost − τ) > η; "
-                              "OnCRPO.yaml distance")
-    cost_window: int = option(50, "recent episodes the CRPO switch and CUP's multiplier average "
-                              "over; OmniSafe's Metrics/EpCost window_length")
+    # --- constraint decisions (CRPO switch, CUP multipliers) -----------------------------------
+    constraint: str = option("task", "task: each task id is its own constraint (CRPO picks the "
+                             "objective per sample by its task's recent cost, CUP keeps one "
+                             "multiplier per task); pooled: one decision from all tasks' "
+                             "recent episodes (ablation)", CONSTRAINT_RULES)
+    distance: float = option(2.0, "η: a task takes the cost step when its recent mean(cost − τ) "
+                              "> η; OnCRPO.yaml distance")
+    task_cost_window: int = option(10, "recent episodes per task id behind its decision "
+                                   "(constraint=task; ~4 epochs of one task's episodes with 8 "
+                                   "tasks, 16 envs, 20k steps per epoch)")
+    cost_window: int = option(50, "recent episodes of all tasks behind the pooled decision "
+                              "(constraint=pooled); OmniSafe's Metrics/EpCost window_length")
 
     # --- CUP ------------------------------------------------------------------------------------
     actor_lr: float = option(3e-4, "Adam learning rate of the actor in both CUP stages; "
@@ -108,6 +120,8 @@ class RLConfig:
             "cg_iters": self.cg_iters > 0,
             "line_search_decay": 0.0 < self.line_search_decay < 1.0,
             "cost_window": self.cost_window > 0,
+            "task_cost_window": self.task_cost_window > 0,
+            "constraint": self.constraint in CONSTRAINT_RULES,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

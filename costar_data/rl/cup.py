@@ -1,44 +1,63 @@
 """CUP (Yang et al. 2022, "Constrained Update Projection"), as OmniSafe's ``CUP`` does it.
 
-Per epoch: (1) the Lagrange multiplier λ takes an Adam step on ``-λ·(Jc − limit)`` and is clamped
-to ``[0, lagrangian_upper_bound]``; (2) a PPO stage improves reward (clipped surrogate, critics
-fitted in the same minibatches, early stop when KL > target_kl); (3) the projection stage pulls
-the policy back towards the constraint, minimising
-``λ · (1 − γλ_GAE)/(1 − γ) · π/π_old · A_c + KL(π || π_after_stage_2)`` with its own KL early stop.
-``Jc − limit`` is the recent episodes' mean of (cost − own τ), so one multiplier serves a suite.
+Per epoch: (1) every task's Lagrange multiplier λ_k takes an Adam step on ``-λ_k·(Jc_k − τ_k)``
+and is clamped to ``[0, lagrangian_upper_bound]``; (2) a PPO stage improves reward (clipped
+surrogate, critics fitted in the same minibatches, early stop when KL > target_kl); (3) the
+projection stage pulls the policy back towards each sample's constraint, minimising
+``λ_task · (1 − γλ_GAE)/(1 − γ) · π/π_old · A_c + KL(π || π_after_stage_2)`` with its own KL early
+stop. Each task id is its own constraint: ``Jc_k − τ_k`` is that task's recent mean of
+(cost − τ), and a task with no finished episode keeps its multiplier. The ``pooled`` ablation
+gives every task the same excess, so all multipliers move as the single one of a pooled rule.
+KLs are summed over action dims and averaged over samples, as OmniSafe's ``PolicyGradient`` and
+``CUP`` compute them; ``A_c`` is only centred, as OmniSafe's buffer leaves it.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 from torch.distributions import Normal, kl_divergence
 
 from costar_data.rl.batch import Batch
 from costar_data.rl.config import RLConfig
-from costar_data.rl.natural_gradient import mean_kl
+from costar_data.rl.crpo import mean_known
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.value_fit import critic_optimizer, critic_step
 
 
-class Lagrange:
-    """Projected-gradient Lagrange multiplier (OmniSafe ``common.lagrange.Lagrange``)."""
+def joint_kl(old: Normal, new: Normal) -> torch.Tensor:
+    """Mean over samples of KL(old || new) of the joint action distribution (summed over dims)."""
+    return kl_divergence(old, new).sum(-1).mean()
 
-    def __init__(self, init: float, lr: float, upper_bound: float) -> None:
-        self.multiplier = nn.Parameter(torch.tensor(max(init, 1e-5)))
+
+class Lagrange:
+    """Projected-gradient Lagrange multipliers, one per constraint (OmniSafe
+    ``common.lagrange.Lagrange``; Adam is elementwise, so each moves on its own excess)."""
+
+    def __init__(self, init: float, lr: float, upper_bound: float, constraints: int = 1) -> None:
+        self.multiplier = nn.Parameter(torch.full((constraints,), max(init, 1e-5)))
         self.upper_bound = upper_bound
         self.optimizer = torch.optim.Adam([self.multiplier], lr=lr)
 
     @property
-    def value(self) -> float:
-        return float(self.multiplier.item())
+    def values(self) -> np.ndarray:
+        return self.multiplier.detach().numpy().copy()
 
-    def update(self, cost_excess: float) -> None:
-        """Raise λ while the constraint is violated (``cost_excess > 0``), lower it otherwise."""
+    def update(self, cost_excess: np.ndarray) -> None:
+        """Raise λ_k while constraint k is violated (``cost_excess[k] > 0``), lower it otherwise;
+        a NaN excess (no evidence yet) leaves λ_k unchanged."""
+        excess = torch.as_tensor(np.asarray(cost_excess, np.float32).reshape(-1))
+        if excess.shape != self.multiplier.shape:
+            raise ValueError(f"Lagrange.update: {excess.numel()} excesses for "
+                             f"{self.multiplier.numel()} multipliers")
+        known = torch.isfinite(excess)
+        if not bool(known.any()):
+            return
         self.optimizer.zero_grad()
-        loss = -self.multiplier * float(cost_excess)
+        loss = -(self.multiplier[known] * excess[known]).sum()
         loss.backward()
         self.optimizer.step()
         with torch.no_grad():
@@ -52,16 +71,19 @@ class CUP:
         ac: the policy.
         cfg: hyperparameters (``actor_lr``, ``cup_*``, ``clip``, the Lagrange fields).
         total_epochs: the run's length, for the linear actor-lr decay.
+        num_tasks: constraints (tasks of the suite), one multiplier each.
         seed: seeds minibatch shuffling.
     """
 
-    def __init__(self, ac: ActorCritic, cfg: RLConfig, total_epochs: int, seed: int = 0) -> None:
+    def __init__(self, ac: ActorCritic, cfg: RLConfig, total_epochs: int, num_tasks: int = 1,
+                 seed: int = 0) -> None:
         self.ac, self.cfg = ac, cfg
         self.total_epochs = max(int(total_epochs), 1)
         self.epoch = 0
         self.actor_opt = torch.optim.Adam(ac.actor.parameters(), lr=cfg.actor_lr)
         self.critic_opt = critic_optimizer(ac, cfg.cup_critic_lr, cfg.critic_norm_coef)
-        self.lagrange = Lagrange(cfg.lagrangian_init, cfg.lambda_lr, cfg.lagrangian_upper_bound)
+        self.lagrange = Lagrange(cfg.lagrangian_init, cfg.lambda_lr, cfg.lagrangian_upper_bound,
+                                 num_tasks)
         self.generator = torch.Generator().manual_seed(seed)
 
     def _actor_step(self, loss: torch.Tensor) -> None:
@@ -81,14 +103,16 @@ class CUP:
         ratio = torch.exp(GaussianActor.log_prob(dist, mb.action) - mb.logp)
         coef = (1.0 - cfg.gamma * cfg.lam) / (1.0 - cfg.gamma)
         kl = kl_divergence(dist, ref).sum(-1)
-        return (self.lagrange.multiplier.detach() * coef * ratio * mb.adv_c + kl).mean()
+        multiplier = mb.per_sample(self.lagrange.multiplier.detach())
+        return (multiplier * coef * ratio * mb.adv_c + kl).mean()
 
-    def update(self, batch: Batch, cost_excess: float) -> dict[str, float]:
+    def update(self, batch: Batch, cost_excess: np.ndarray) -> dict[str, float]:
         """One CUP epoch.
 
         Args:
-            batch: the epoch's rollout.
-            cost_excess: mean over recent finished episodes of (episode cost − its τ).
+            batch: the epoch's rollout; ``batch.task`` indexes ``cost_excess``.
+            cost_excess: per task of the suite, the recent mean of (episode cost − its τ)
+                (``RecentEpisodes.cost_excess``; NaN for a task with no finished episode).
         """
         cfg = self.cfg
         lr = cfg.actor_lr * (1.0 - self.epoch / self.total_epochs) if cfg.linear_lr_decay \
@@ -109,7 +133,7 @@ class CUP:
                                   cfg.max_grad_norm)
                 self._actor_step(self._ppo_loss(mb))
             with torch.no_grad():
-                kl_ppo = float(mean_kl(rollout_dist, self.ac.actor(batch.x)).item())
+                kl_ppo = float(joint_kl(rollout_dist, self.ac.actor(batch.x)).item())
             if kl_ppo > cfg.target_kl:
                 break
 
@@ -124,16 +148,17 @@ class CUP:
                 mb_ref = Normal(ref_loc[idx], ref_scale[idx])
                 self._actor_step(self._projection_loss(batch.index(idx), mb_ref))
             with torch.no_grad():
-                kl_proj = float(mean_kl(Normal(ref_loc, ref_scale),
+                kl_proj = float(joint_kl(Normal(ref_loc, ref_scale),
                                         self.ac.actor(batch.x)).item())
             if kl_proj > cfg.target_kl:
                 break
         self.epoch += 1
         with torch.no_grad():
-            kl_total = float(mean_kl(rollout_dist, self.ac.actor(batch.x)).item())
+            kl_total = float(joint_kl(rollout_dist, self.ac.actor(batch.x)).item())
         return {
-            "charts/lagrange_multiplier": self.lagrange.value,
-            "charts/cost_excess": float(cost_excess),
+            "charts/lagrange_multiplier": float(self.lagrange.values.mean()),
+            "charts/lagrange_multiplier_max": float(self.lagrange.values.max()),
+            "charts/cost_excess": mean_known(cost_excess),
             "charts/ppo_iters": float(ppo_iters),
             "charts/projection_iters": float(proj_iters),
             "charts/actor_lr": lr,
@@ -153,8 +178,12 @@ class CUP:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
+        saved = state["lagrange"]
+        if saved.shape != self.lagrange.multiplier.shape:
+            raise ValueError(f"CUP state: {saved.numel()} Lagrange multiplier(s), this run has "
+                             f"{self.lagrange.multiplier.numel()} tasks")
         with torch.no_grad():
-            self.lagrange.multiplier.copy_(state["lagrange"])
+            self.lagrange.multiplier.copy_(saved)
         self.lagrange.optimizer.load_state_dict(state["lagrange_opt"])
         self.generator.set_state(state["generator"])
         self.epoch = state["epoch"]

@@ -1,4 +1,5 @@
-"""Per-env episode accumulation for the store, and the recent-episode statistics CRPO reads.
+"""Per-env episode accumulation for the store, and the recent-episode statistics behind the
+constraint decisions of CRPO and CUP.
 
 The recorder keeps each env's current episode in preallocated arrays (one vectorised write per
 step for all envs) and hands back a store ``EpisodeData`` when the episode ends. Recorded are
@@ -9,7 +10,7 @@ last observation of an episode (``final_obs``), not the next episode's first.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -41,11 +42,15 @@ class EpisodeRecorder:
         obs_dim, act_dim: sizes of one env.
         max_steps: the envs' episode limit (their TimeLimit); a longer episode is an error.
         policy: policy id stored with every episode.
+        task_index: task id → index (the suite's order); ``task_indices`` then gives each env's
+            current task as an int, which the rollout keeps per step for per-task decisions.
     """
 
     def __init__(self, num_envs: int, obs_dim: int, act_dim: int, max_steps: int,
-                 policy: str) -> None:
+                 policy: str, task_index: Mapping[str, int] | None = None) -> None:
         self.policy = policy
+        self.task_index = dict(task_index or {})
+        self.task_indices = np.full(num_envs, -1, np.int64)  # -1: not in ``task_index``
         self.max_steps = max_steps
         self._rows = np.arange(num_envs)
         self._t = np.zeros(num_envs, np.int64)
@@ -62,6 +67,7 @@ class EpisodeRecorder:
         """Envs in the bool mask ``envs`` begin an episode of ``task_ids[i]`` (reset info)."""
         for i in np.flatnonzero(envs):
             self.tasks[i] = TaskSpec.from_id(str(task_ids[i]))
+            self.task_indices[i] = self.task_index.get(self.tasks[i].id, -1)
             self._t[i] = 0
 
     def thresholds(self) -> np.ndarray:
@@ -109,20 +115,37 @@ class EpisodeRecorder:
 
 
 class RecentEpisodes:
-    """The last ``window`` finished episodes (OmniSafe's Metrics/EpCost window)."""
+    """Recent finished episodes: the last ``window`` of all tasks (OmniSafe's Metrics/EpCost
+    window, the pooled decision and the progress summary) and the last ``task_window`` of each
+    task id (the per-task decisions)."""
 
-    def __init__(self, window: int) -> None:
-        self.window = window
+    def __init__(self, window: int, task_window: int) -> None:
+        self.window, self.task_window = window, task_window
         self.episodes: deque[EpisodeStats] = deque(maxlen=window)
+        self.by_task: dict[str, deque[EpisodeStats]] = {}
 
     def add(self, stats: EpisodeStats) -> None:
         self.episodes.append(stats)
+        self.by_task.setdefault(stats.task_id, deque(maxlen=self.task_window)).append(stats)
 
-    def cost_excess(self) -> float:
-        """Mean of (cost − own τ) over the window; 0 before any episode has finished."""
-        if not self.episodes:
-            return 0.0
-        return float(np.mean([e.cost - e.threshold for e in self.episodes]))
+    def cost_excess(self, task_ids: Sequence[str], rule: str) -> np.ndarray:
+        """Recent mean of (cost − own τ) per task, ``[len(task_ids)]`` float64.
+
+        ``rule="task"``: each task's own recent episodes, NaN for a task with none yet.
+        ``rule="pooled"``: every entry is the mean over all tasks' recent episodes (0 before any
+        episode has finished, as OmniSafe's first epoch sees Jc = 0).
+        """
+        if rule == "pooled":
+            pooled = (np.mean([e.cost - e.threshold for e in self.episodes])
+                      if self.episodes else 0.0)
+            return np.full(len(task_ids), pooled, np.float64)
+        if rule != "task":
+            raise ValueError(f"constraint rule {rule!r}: expected task or pooled")
+        out = np.full(len(task_ids), np.nan, np.float64)
+        for i, task_id in enumerate(task_ids):
+            if self.by_task.get(task_id):
+                out[i] = np.mean([e.cost - e.threshold for e in self.by_task[task_id]])
+        return out
 
     def summary(self) -> dict[str, float]:
         """Means over the window, for the progress bar and the logs (NaN when empty)."""
@@ -139,10 +162,17 @@ class RecentEpisodes:
             "ep_length": float(np.mean([e.length for e in eps])),
         }
 
-    def state(self) -> list[dict[str, object]]:
-        return [asdict(e) for e in self.episodes]
+    def state(self) -> dict[str, object]:
+        return {"all": [asdict(e) for e in self.episodes],
+                "by_task": {k: [asdict(e) for e in v] for k, v in self.by_task.items()}}
 
-    def load_state(self, state: list[dict[str, object]]) -> None:
+    def load_state(self, state: dict[str, object]) -> None:
+        if not isinstance(state, dict) or set(state) != {"all", "by_task"}:
+            raise ValueError("recent episodes: expected the per-task state of this version "
+                             "(a checkpoint from before per-task constraints cannot resume)")
         self.episodes.clear()
-        for row in state:
-            self.episodes.append(EpisodeStats(**row))  # type: ignore[arg-type]
+        self.episodes.extend(EpisodeStats(**row) for row in state["all"])  # type: ignore[arg-type]
+        self.by_task = {
+            task: deque((EpisodeStats(**row) for row in rows), maxlen=self.task_window)
+            for task, rows in state["by_task"].items()  # type: ignore[union-attr]
+        }

@@ -7,7 +7,9 @@ episode → update the policy (CRPO or CUP) → finetune the encoder (finetune m
 TensorBoard → checkpoint.
 
 Algorithms: ``costar`` = CRPO on (s, z) with z from the Safe Task Encoder; ``mcrpo`` = CRPO on
-(s, τ); ``mcup`` = CUP on (s, τ). The task of every episode is drawn from the suite.
+(s, τ); ``mcup`` = CUP on (s, τ). The task of every episode is drawn from the suite, and every
+task is its own constraint: its recent episodes decide its samples' objective (CRPO) or move its
+multiplier (CUP); ``--constraint pooled`` is the ablation that decides from all tasks together.
 """
 
 from __future__ import annotations
@@ -180,9 +182,10 @@ def train(cfg: LoopConfig) -> RunResult:
     epoch_steps = per_env * cfg.envs
     total_epochs = max(1, math.ceil(cfg.steps / epoch_steps))
     ac = ActorCritic(obs_dim, context.dim, act_dim, cfg.rl)
-    algo: CRPO | CUP = (CUP(ac, cfg.rl, total_epochs, cfg.seed) if cfg.algo == "mcup"
-                        else CRPO(ac, cfg.rl, cfg.seed))
-    recent = RecentEpisodes(cfg.rl.cost_window)
+    algo: CRPO | CUP = (CUP(ac, cfg.rl, total_epochs, len(tasks), cfg.seed)
+                        if cfg.algo == "mcup" else CRPO(ac, cfg.rl, cfg.seed))
+    recent = RecentEpisodes(cfg.rl.cost_window, cfg.rl.task_cost_window)
+    task_ids = [t.id for t in tasks]
 
     # --- fresh start or resume -------------------------------------------------------------------
     start_epoch, env_steps, segments = 0, 0, []
@@ -230,7 +233,8 @@ def train(cfg: LoopConfig) -> RunResult:
 
             # --- policy update (CRPO / CUP) ----------------------------------------------------
             t0 = time.perf_counter()
-            update = algo.update(rolled.rollout.batch(ac, cfg.rl), recent.cost_excess())
+            excess = recent.cost_excess(task_ids, cfg.rl.constraint)  # per task of the suite
+            update = algo.update(rolled.rollout.batch(ac, cfg.rl), excess)
             timings["update"] += time.perf_counter() - t0
 
             # --- encoder finetuning on the grown store -----------------------------------------

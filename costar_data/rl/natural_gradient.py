@@ -33,8 +33,10 @@ def set_flat_params(module: nn.Module, flat: torch.Tensor) -> None:
 
 
 def mean_kl(old: Normal, new: Normal) -> torch.Tensor:
-    """Mean over the batch of KL(old || new), summed over action dims."""
-    return kl_divergence(old, new).sum(-1).mean()
+    """KL(old || new) averaged over the batch *and the action dims*, as OmniSafe's ``TRPO``
+    (``kl_divergence(p, q).mean()``): the same ``target_kl`` then means the same per-dimension
+    step on Humanoid (17 dims) as on Point (2)."""
+    return kl_divergence(old, new).mean()
 
 
 def fisher_vector_product(

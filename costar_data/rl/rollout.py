@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from costar_data.rl.batch import Batch, standardize
+from costar_data.rl.batch import Batch, center, standardize
 from costar_data.rl.config import RLConfig
 from costar_data.rl.gae import gae
 from costar_data.rl.networks import ActorCritic
 
-_ARRAYS = ("x", "action", "logp", "reward", "cost", "next_x", "terminated", "ended")
+_ARRAYS = ("x", "action", "logp", "reward", "cost", "next_x", "terminated", "ended", "task")
 
 
 class Rollout:
@@ -33,6 +33,7 @@ class Rollout:
         self.next_x = np.zeros_like(self.x)  # normalised input of the true s' and its context
         self.terminated = np.zeros(shape, bool)
         self.ended = np.zeros(shape, bool)  # terminated or truncated
+        self.task = np.zeros(shape, np.int64)  # index of the step's task in the suite
 
     @classmethod
     def concat(cls, parts: list[Rollout]) -> Rollout:
@@ -49,11 +50,11 @@ class Rollout:
 
     def add(self, t: int, *, x: np.ndarray, action: np.ndarray, logp: np.ndarray,
             reward: np.ndarray, cost: np.ndarray, next_x: np.ndarray, terminated: np.ndarray,
-            ended: np.ndarray) -> None:
+            ended: np.ndarray, task: np.ndarray) -> None:
         """Store step ``t`` of all envs."""
         self.x[t], self.action[t], self.logp[t] = x, action, logp
         self.reward[t], self.cost[t], self.next_x[t] = reward, cost, next_x
-        self.terminated[t], self.ended[t] = terminated, ended
+        self.terminated[t], self.ended[t], self.task[t] = terminated, ended, task
 
     @torch.no_grad()
     def batch(self, ac: ActorCritic, cfg: RLConfig) -> Batch:
@@ -77,7 +78,8 @@ class Rollout:
             action=torch.from_numpy(self.action.reshape(flat, -1)),
             logp=torch.from_numpy(self.logp.reshape(flat)),
             adv_r=standardize(adv["r"]) if cfg.standardize_reward_adv else adv["r"],
-            adv_c=standardize(adv["c"]) if cfg.standardize_cost_adv else adv["c"],
+            adv_c=center(adv["c"]) if cfg.center_cost_adv else adv["c"],
             target_r=ret["r"],
             target_c=ret["c"],
+            task=torch.from_numpy(self.task.reshape(flat)),
         )

@@ -114,7 +114,8 @@ class RolloutWorker:
         act_dim = int(self.envs.single_action_space.shape[0])
         self.stepper = EnvStepper(self.envs, ac, context,
                                   spec.max_episode_steps or EPISODE_STEPS, spec.policy_id,
-                                  update_norm=True)
+                                  update_norm=True,
+                                  task_index={t.id: i for i, t in enumerate(spec.tasks)})
         self.stepper.reset(seed=env_seed + spec.first_env)
         self.runner = Runner(self.stepper,
                              Rollout(spec.steps, spec.num_envs, obs_dim + context.dim, act_dim))

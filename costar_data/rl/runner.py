@@ -11,7 +11,7 @@ can stream the same progress to the driver that a local bar shows. Time goes int
 from __future__ import annotations
 
 import time
-from collections.abc import Generator
+from collections.abc import Generator, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -78,17 +78,21 @@ class EnvStepper:
         update_norm: fold every step's inputs into the policy's normaliser (training only).
         epoch_norm: also fold them into this one, which holds only what this process saw (a
             ray rollout worker hands it to the learner, which merges every worker's share).
+        task_index: task id → index in the suite, so each step knows its task's constraint
+            (training; evaluation needs none).
     """
 
     def __init__(self, envs: VectorEnv, ac: ActorCritic, context: WindowContext | ThresholdContext,
                  max_episode_steps: int, policy: str, update_norm: bool = False,
-                 epoch_norm: RunningNorm | None = None) -> None:
+                 epoch_norm: RunningNorm | None = None,
+                 task_index: Mapping[str, int] | None = None) -> None:
         self.envs, self.ac, self.context = envs, ac, context
         self.update_norm = update_norm
         self.epoch_norm = epoch_norm
         obs_dim = envs.single_observation_space.shape[0]
         act_dim = envs.single_action_space.shape[0]
-        self.recorder = EpisodeRecorder(envs.num_envs, obs_dim, act_dim, max_episode_steps, policy)
+        self.recorder = EpisodeRecorder(envs.num_envs, obs_dim, act_dim, max_episode_steps, policy,
+                                        task_index)
         self.low = envs.single_action_space.low
         self.high = envs.single_action_space.high
         self.obs = np.zeros((envs.num_envs, obs_dim), np.float32)
@@ -169,12 +173,14 @@ class Runner:
         """
         finished: list[EpisodeStats] = []
         num_envs = self.stepper.envs.num_envs
+        recorder = self.stepper.recorder
         for t in range(self.rollout.steps):
+            task = recorder.task_indices.copy()  # the task this step belongs to (before restarts)
             step = self.stepper.step()
             t0 = time.perf_counter()
             self.rollout.add(t, x=step.x.numpy(), action=step.action, logp=step.logp,
                              reward=step.reward, cost=step.cost, next_x=step.next_x.numpy(),
-                             terminated=step.terminated, ended=step.done)
+                             terminated=step.terminated, ended=step.done, task=task)
             t1 = time.perf_counter()
             for _, data, stats in self.stepper.end_episodes(step, generation):
                 writer.write_episode(data)

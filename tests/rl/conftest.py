@@ -11,12 +11,17 @@ from costar_data.rl.networks import ActorCritic
 
 
 def synthetic_batch(ac: ActorCritic, n: int = 512, seed: int = 0,
-                    reward_sign: float = 1.0, cost_sign: float = 1.0) -> Batch:
+                    reward_sign: float = 1.0, cost_sign: float = 1.0, tasks: int = 1) -> Batch:
     """Actions sampled from ``ac``; reward and cost advantages both grow with the first action
-    coordinate (times ``reward_sign`` / ``cost_sign``), so the two objectives disagree."""
+    coordinate (times ``reward_sign`` / ``cost_sign``), so the two objectives disagree. Samples
+    belong to ``tasks`` tasks in turn (``task = i % tasks``), and the context's first input says
+    which (±1 for two tasks), so a policy can act differently per task."""
     gen = torch.Generator().manual_seed(seed)
     obs = torch.randn(n, ac.obs_dim, generator=gen)
     ctx = torch.randn(n, ac.context_dim, generator=gen)
+    task = torch.arange(n) % tasks
+    if tasks > 1:
+        ctx[:, 0] = 2.0 * task.float() / (tasks - 1) - 1.0
     x = ac.inputs(obs, ctx)
     with torch.no_grad():
         dist = ac.actor(x)
@@ -25,7 +30,7 @@ def synthetic_batch(ac: ActorCritic, n: int = 512, seed: int = 0,
     signal = standardize(action[:, 0] - dist.loc[:, 0])
     return Batch(x=x, action=action, logp=logp, adv_r=reward_sign * signal,
                  adv_c=cost_sign * signal, target_r=x[:, :2].sum(-1),
-                 target_c=3.0 + 2.0 * torch.tanh(x[:, 0]))
+                 target_c=3.0 + 2.0 * torch.tanh(x[:, 0]), task=task)
 
 
 @pytest.fixture

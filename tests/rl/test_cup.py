@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
+import pytest
 import torch
 
 from costar_data.rl.cup import CUP, Lagrange
@@ -11,18 +13,47 @@ from costar_data.rl.cup import CUP, Lagrange
 
 def test_multiplier_rises_under_violation_and_is_clamped():
     lag = Lagrange(init=0.001, lr=0.035, upper_bound=2.0)
-    values = [lag.value]
+    values = [float(lag.values[0])]
     for _ in range(20):
-        lag.update(cost_excess=5.0)
-        values.append(lag.value)
+        lag.update(np.array([5.0]))
+        values.append(float(lag.values[0]))
     assert all(b > a for a, b in itertools.pairwise(values))
     for _ in range(200):
-        lag.update(cost_excess=50.0)
-    assert lag.value == 2.0
+        lag.update(np.array([50.0]))
+    assert lag.values[0] == 2.0
     satisfied = Lagrange(init=0.5, lr=0.035, upper_bound=2.0)
     for _ in range(30):
-        satisfied.update(cost_excess=-5.0)
-    assert satisfied.value == 0.0
+        satisfied.update(np.array([-5.0]))
+    assert satisfied.values[0] == 0.0
+
+
+def test_one_multiplier_per_task_moving_apart():
+    # Task 0 violates, task 1 is well within τ, task 2 has no finished episode yet.
+    lag = Lagrange(init=0.5, lr=0.035, upper_bound=2.0, constraints=3)
+    for _ in range(10):
+        lag.update(np.array([5.0, -5.0, np.nan]))
+    first, second, unseen = lag.values
+    assert first > 0.6 and second < 0.4 and unseen == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="2 excesses for 3 multipliers"):
+        lag.update(np.array([1.0, 1.0]))
+
+
+def test_projection_lowers_cost_only_on_the_violating_task(small_ac, small_cfg, make_batch):
+    # No reward signal; cost grows with the first action. Task 1 violates and task 0 does not:
+    # after a few epochs task 1's multiplier is far above task 0's and the projection has
+    # pushed task 1's mean action further down than task 0's.
+    batch = make_batch(small_ac, n=2048, reward_sign=0.0, tasks=2)
+    rows = [batch.task == 0, batch.task == 1]
+    algo = CUP(small_ac, small_cfg, total_epochs=10, num_tasks=2)
+    with torch.no_grad():
+        before = [float(small_ac.actor(batch.x[r]).loc[:, 0].mean()) for r in rows]
+    for _ in range(4):
+        stats = algo.update(batch, np.array([-5.0, 10.0]))
+    with torch.no_grad():
+        after = [float(small_ac.actor(batch.x[r]).loc[:, 0].mean()) for r in rows]
+    low, high = algo.lagrange.values
+    assert high > 0.1 and low < 1e-3 and stats["charts/lagrange_multiplier_max"] == high
+    assert after[1] - before[1] < after[0] - before[0] - 1e-3
 
 
 def test_update_raises_multiplier_and_projects_towards_lower_cost(small_ac, small_cfg,
@@ -34,7 +65,7 @@ def test_update_raises_multiplier_and_projects_towards_lower_cost(small_ac, smal
     algo.lagrange.multiplier.data.fill_(1.0)
     with torch.no_grad():
         before = float(small_ac.actor(batch.x).loc[:, 0].mean())
-    stats = algo.update(batch, cost_excess=10.0)
+    stats = algo.update(batch, np.array([10.0]))
     with torch.no_grad():
         after = float(small_ac.actor(batch.x).loc[:, 0].mean())
     assert stats["charts/lagrange_multiplier"] > 1.0
@@ -47,7 +78,7 @@ def test_reward_stage_raises_reward_when_satisfied(small_ac, small_cfg, make_bat
     algo = CUP(small_ac, small_cfg, total_epochs=10)
     with torch.no_grad():
         before = float(small_ac.actor(batch.x).loc[:, 0].mean())
-    stats = algo.update(batch, cost_excess=-5.0)
+    stats = algo.update(batch, np.array([-5.0]))
     with torch.no_grad():
         after = float(small_ac.actor(batch.x).loc[:, 0].mean())
     assert after > before + 1e-3
@@ -57,8 +88,10 @@ def test_reward_stage_raises_reward_when_satisfied(small_ac, small_cfg, make_bat
 def test_linear_lr_decay_and_state_round_trip(small_ac, small_cfg, make_batch):
     batch = make_batch(small_ac, n=256)
     algo = CUP(small_ac, small_cfg, total_epochs=4)
-    lrs = [algo.update(batch, 0.0)["charts/actor_lr"] for _ in range(3)]
+    lrs = [algo.update(batch, np.array([0.0]))["charts/actor_lr"] for _ in range(3)]
     assert lrs == [small_cfg.actor_lr * f for f in (1.0, 0.75, 0.5)]
     other = CUP(small_ac, small_cfg, total_epochs=4)
     other.load_state_dict(algo.state_dict())
-    assert other.epoch == 3 and other.lagrange.value == algo.lagrange.value
+    assert other.epoch == 3 and np.array_equal(other.lagrange.values, algo.lagrange.values)
+    with pytest.raises(ValueError, match="1 Lagrange multiplier"):
+        CUP(small_ac, small_cfg, total_epochs=4, num_tasks=8).load_state_dict(algo.state_dict())

@@ -66,13 +66,13 @@ def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_pat
     with (tmp_path / "run" / "progress.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
-    assert {"charts/ep_cost", "charts/violation_rate", "charts/cost_step"} <= set(rows[0])
+    assert {"charts/ep_cost", "charts/violation_rate", "charts/cost_step_fraction"} <= set(rows[0])
     assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
     state = load_checkpoint(result.checkpoint)
     assert state["epoch"] == 2 and state["segments"] == result.segments
 
 
-@pytest.mark.parametrize("algo,column", [("mcrpo", "charts/cost_step"),
+@pytest.mark.parametrize("algo,column", [("mcrpo", "charts/cost_step_fraction"),
                                          ("mcup", "charts/lagrange_multiplier")])
 def test_baselines_run_on_threshold_context(tmp_path, algo, column):
     result = train(_cfg(tmp_path, algo=algo, env="SwimmerVelocity", steps=EPOCH))

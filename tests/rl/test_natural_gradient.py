@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch.distributions import Normal
 from torch.func import functional_call
 
 from costar_data.rl.config import RLConfig
@@ -109,3 +110,14 @@ def test_set_flat_params_round_trip_and_size_check(small_ac):
     torch.testing.assert_close(flat_params(small_ac.actor), theta * 2)
     with pytest.raises(ValueError, match="values"):
         set_flat_params(small_ac.actor, torch.zeros(theta.numel() + 1))
+
+
+def test_mean_kl_averages_over_action_dims_as_omnisafe_trpo():
+    # OmniSafe TRPO: kl_divergence(p, q).mean() over samples and dims. With every dim shifted
+    # alike the KL must not grow with the number of dims (the sum would be act_dim times larger).
+    kls = []
+    for dims in (2, 17):
+        old = Normal(torch.zeros(64, dims), torch.ones(64, dims))
+        new = Normal(torch.full((64, dims), 0.1), torch.ones(64, dims))
+        kls.append(float(mean_kl(old, new)))
+    assert kls[0] == pytest.approx(0.005) and kls[1] == pytest.approx(kls[0])

@@ -84,7 +84,7 @@ def test_ray_run_draws_the_local_tasks_and_counts_every_step(ray_cluster: LocalR
     for run in (ray_run, local_run):
         state = load_checkpoint(run.checkpoint)
         assert float(state["policy"]["norm.count"]) == 2 * EPOCH
-    assert "charts/cost_step" in ray_run.last
+    assert "charts/cost_step_fraction" in ray_run.last
 
 
 def test_ray_finetune_mode_tags_each_epoch_with_the_broadcast_encoder(
