@@ -9,7 +9,8 @@ a chunk per episode), so a killed worker loses at most its unfinished episode. E
 derive from (recipe seed, task index, episode index), so the data does not depend on how many
 workers share the work or which one ran an episode. ``backend = "ray"`` runs the same
 per-worker loop (:func:`collect_jobs`) on fixed shares as Ray tasks instead
-(``costar_data.collect.ray_backend``).
+(``costar_data.collect.ray_backend``). Which jobs a run does is planned by
+``costar_data.collect.rerun`` (only the episodes the store does not hold yet).
 """
 
 from __future__ import annotations
@@ -128,11 +129,13 @@ def jobs_for(recipe: Recipe) -> list[tuple[int, int]]:
     return [(t, e) for e in range(recipe.episodes) for t in range(n_tasks)]
 
 
-def worker_shares(recipe: Recipe) -> list[list[tuple[int, int]]]:
-    """Each worker's jobs: the task-interleaved job list dealt round-robin, one share per
-    worker (at most one worker per job); both backends deal work this way."""
-    jobs = jobs_for(recipe)
-    workers = min(recipe.workers, len(jobs))
+def worker_shares(recipe: Recipe, jobs: list[tuple[int, int]] | None = None
+                  ) -> list[list[tuple[int, int]]]:
+    """Each worker's jobs: the task-interleaved job list (``jobs``, default the whole recipe)
+    dealt round-robin, one share per worker (at most one worker per job); both backends deal
+    work this way."""
+    jobs = jobs_for(recipe) if jobs is None else jobs
+    workers = max(1, min(recipe.workers, len(jobs)))
     return [jobs[w::workers] for w in range(workers)]
 
 
@@ -253,33 +256,41 @@ class _SpawnedWorkers:
                 process.terminate()
 
 
-def collect(recipe: Recipe) -> Iterator[EpisodeResult]:
-    """Run ``recipe``, yielding each finished episode as soon as it is stored.
+def collect(recipe: Recipe, jobs: list[tuple[int, int]] | None = None
+            ) -> Iterator[EpisodeResult]:
+    """Run ``jobs`` of ``recipe`` (default: all of them), yielding each finished episode as soon
+    as it is stored.
 
     Locally, this process is one worker; more run as spawned processes, each with its own
-    segment, all pulling jobs from one queue. Raises ``RuntimeError`` with the worker's one-line
-    message if a worker fails; the ray backend raises :class:`WorkersLostError` at the end when
-    workers died and the others finished.
+    segment, all pulling jobs from one queue. With the ray backend the cluster is joined here,
+    before the first episode is asked for, so a bad ``address`` fails before any progress is
+    shown. Raises ``RuntimeError`` with the worker's one-line message if a worker fails; the ray
+    backend raises :class:`WorkersLostError` at the end when workers died and the others
+    finished.
     """
+    jobs = jobs_for(recipe) if jobs is None else list(jobs)
     if recipe.backend == "ray":
         from costar_data.collect.ray_backend import collect_ray
 
-        yield from collect_ray(recipe)
-        return
-    shares = worker_shares(recipe)
+        return collect_ray(recipe, jobs)
+    return _collect_local(recipe, jobs)
+
+
+def _collect_local(recipe: Recipe, jobs: list[tuple[int, int]]) -> Iterator[EpisodeResult]:
+    shares = worker_shares(recipe, jobs)
     workers = len(shares)
     if workers == 1:
         yield from collect_jobs(recipe, shares[0])
         return
     Store(recipe.store_path, create=True)  # fail here, not in every worker, on a bad path
-    jobs: mp.Queue = mp.get_context("spawn").Queue()
-    for job in jobs_for(recipe):
-        jobs.put(job)
+    queued: mp.Queue = mp.get_context("spawn").Queue()
+    for job in jobs:
+        queued.put(job)
     for _ in range(workers):
-        jobs.put(None)
-    spawned = _SpawnedWorkers(recipe, jobs, workers - 1)
+        queued.put(None)
+    spawned = _SpawnedWorkers(recipe, queued, workers - 1)
     try:
-        for episode in collect_jobs(recipe, _pull(jobs)):
+        for episode in collect_jobs(recipe, _pull(queued)):
             yield episode
             yield from spawned.episodes(wait=False)
         yield from spawned.episodes(wait=True)
@@ -287,21 +298,28 @@ def collect(recipe: Recipe) -> Iterator[EpisodeResult]:
         spawned.join()
 
 
-def collect_all(recipe: Recipe, progress: bool = True) -> CollectResult:
-    """Run ``recipe`` to the end with a progress bar; returns the totals.
+def collect_all(recipe: Recipe, progress: bool = True,
+                jobs: list[tuple[int, int]] | None = None) -> CollectResult:
+    """Run ``jobs`` of ``recipe`` (default: all of them) to the end with a progress bar; returns
+    the totals.
 
     Workers lost mid-run (ray backend) do not raise: ``result.lost`` says which, and
     ``result.short_tasks()`` which tasks came up short.
     """
     from tqdm import tqdm
 
-    result = CollectResult(store=recipe.store_path,
-                           expected={t.id: recipe.episodes for t in recipe.task_specs()})
+    jobs = jobs_for(recipe) if jobs is None else list(jobs)
+    tasks = recipe.task_specs()
+    expected = dict.fromkeys((tasks[t].id for t, _ in sorted(jobs)), 0)
+    for t, _ in jobs:
+        expected[tasks[t].id] += 1
+    result = CollectResult(store=recipe.store_path, expected=expected)
     start = time.perf_counter()
-    total = len(jobs_for(recipe))
-    with tqdm(total=total, unit="ep", disable=not progress, desc=f"collect {recipe.name}") as bar:
+    episodes = collect(recipe, jobs)  # joins a Ray cluster now: errors come before the bar
+    with tqdm(total=len(jobs), unit="ep", disable=not progress, desc=progress_label(recipe)
+              ) as bar:
         try:
-            for episode in collect(recipe):
+            for episode in episodes:
                 result.add(episode)
                 result.seconds = time.perf_counter() - start
                 bar.set_postfix_str(
@@ -313,3 +331,10 @@ def collect_all(recipe: Recipe, progress: bool = True) -> CollectResult:
             result.lost = str(error)
     result.seconds = time.perf_counter() - start
     return result
+
+
+def progress_label(recipe: Recipe) -> str:
+    """What the bar says it collects: env, suite (or task count) and store."""
+    n = len(recipe.tasks)
+    what = f"({n} task{'s' if n != 1 else ''})" if n else recipe.suite
+    return f"collect {recipe.env} {what} → {recipe.store_path}"

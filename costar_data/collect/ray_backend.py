@@ -31,24 +31,35 @@ from costar_data.store import Store
 _CANCEL_GRACE_S = 30.0
 
 
-def collect_ray(recipe: Recipe) -> Iterator[EpisodeResult]:
-    """Run ``recipe``'s workers as Ray tasks, yielding each episode as soon as it is stored.
+def collect_ray(recipe: Recipe, jobs: list[tuple[int, int]]) -> Iterator[EpisodeResult]:
+    """Join the cluster (or start a private instance) now, then return an iterator that runs
+    ``jobs`` of ``recipe`` as Ray tasks, yielding each episode as soon as it is stored.
 
     Raises:
-        RuntimeError: Ray is missing or unreachable, or a worker failed in costar code (its
-            one-line message, as the local backend reports it; the other workers are cancelled).
+        RuntimeError: Ray is missing or unreachable (at once, before any episode), or a worker
+            failed in costar code (its one-line message, as the local backend reports it; the
+            other workers are cancelled).
         WorkersLostError: at the end, when workers died mid-run and the others finished.
     """
     private = is_private(recipe.address)
     ray = import_ray(private)
     # Workers on other nodes resolve the store path there: make it absolute on the driver.
     recipe = replace(recipe, store=str(recipe.store_path.resolve()))
-    shares = worker_shares(recipe)
+    shares = worker_shares(recipe, jobs)
     started = connect(ray, recipe.address, private, len(shares))
+    try:
+        Store(recipe.store_path, create=True)  # fail here, not in every worker, on a bad path
+    except BaseException:
+        _stop(ray, {}, started)
+        raise
+    return _stream(ray, recipe, shares, started)
+
+
+def _stream(ray: Any, recipe: Recipe, shares: list[list[tuple[int, int]]], started: bool
+            ) -> Iterator[EpisodeResult]:
     running: dict[Any, int] = {}  # generator of each running worker → its index
     lost: list[str] = []
     try:
-        Store(recipe.store_path, create=True)  # fail here, not in every worker, on a bad path
         remote = ray.remote(num_cpus=1, max_retries=0)(collect_jobs)
         running = {remote.remote(recipe, share): w for w, share in enumerate(shares)}
         while running:

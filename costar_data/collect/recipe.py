@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from costar_data.collect.policies import check_policy, default_policy
+from costar_data.envs import EPISODE_STEPS
 from costar_data.tasks import ENVS, SUITES, TaskSpec, suite
 
 BACKENDS = ("local", "ray")
@@ -76,6 +77,11 @@ class Recipe:
         for task in self.task_specs():
             if task.env != self.env:
                 raise ValueError(f"task {task.id!r}: belongs to {task.env}, not env {self.env!r}")
+            switch = task.parsed_schedule.switch_step
+            if switch is not None and switch >= EPISODE_STEPS:
+                raise ValueError(f"task {task.id!r}: its schedule switches at step {switch}, "
+                                 f"after the {EPISODE_STEPS}-step episode ends; expected a "
+                                 f"switch step below {EPISODE_STEPS}")
 
     def task_specs(self) -> list[TaskSpec]:
         """The tasks to collect, in a fixed order."""
