@@ -80,7 +80,7 @@ def test_cli_compares_runs_and_writes_every_output(runs, tmp_path, capsys):
 
 
 def test_cli_reports_bad_runs(tmp_path, capsys):
-    assert eval_main(["--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "e")]) == 2
+    assert eval_main(["--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "e")]) == 1
     assert "no run checkpoint" in capsys.readouterr().err
 
 

@@ -123,7 +123,7 @@ def test_cli_runs_and_reports_bad_input(tmp_path, capsys):
     assert finetune_main(args) == 0
     assert "1 epochs, 400 env steps" in capsys.readouterr().out
     assert finetune_main([*args, "--encoder", str(tmp_path / "missing.pt"), "--algo", "costar",
-                          "--out", str(tmp_path / "run2")]) == 2
+                          "--out", str(tmp_path / "run2")]) == 1
     assert "missing.pt" in capsys.readouterr().err
 
 
