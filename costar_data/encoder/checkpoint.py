@@ -87,10 +87,11 @@ def _read(path: Path) -> tuple[dict[str, Any], str]:
         raise EncoderCheckpointError(f"{path}: cannot read ({error.strerror})") from None
     try:
         payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises many kinds on damaged bytes
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    except Exception:  # torch raises many kinds on damaged bytes, worded for its internals
         raise EncoderCheckpointError(
-            f"{path}: damaged or not a torch checkpoint ({reason[:120]})"
+            f"{path}: damaged or not a torch checkpoint: expected an encoder checkpoint "
+            f"({FORMAT}, written by costar-pretrain-encoder); torch cannot load its "
+            f"{len(data)} bytes"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__

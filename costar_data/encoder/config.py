@@ -26,8 +26,8 @@ def _require(condition: bool, name: str, expected: str, value: object) -> None:
 class EncoderConfig:
     """Architecture of the Safe Task Encoder; saved in every checkpoint.
 
-    Defaults follow the COSTAR paper where it gives a number (k = 64) and are otherwise small
-    enough to pretrain on two CPU cores in about a minute.
+    Defaults follow the COSTAR paper where it gives a number (k = 64) and are otherwise small,
+    for CPU pretraining.
     """
 
     window: int = _field(64, "k: transitions per context window (paper: 64)")
@@ -70,7 +70,7 @@ class PretrainConfig:
 
     store: str = _field("datasets/example", "store directory to read transitions from")
     out: str = _field("runs/encoder", "output directory: checkpoint, metrics CSV and plots")
-    steps: int = _field(500, "optimiser steps (the default takes 40-60 s on 2 CPU cores)")
+    steps: int = _field(500, "optimiser steps")
     batch_tasks: int | None = _field(
         None, "N: distinct tasks per InfoNCE problem (default: every task in the store)"
     )
