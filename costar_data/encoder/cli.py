@@ -5,7 +5,10 @@
     torchrun --nproc_per_node 2 -m costar_data.encoder.cli --store datasets/point-goal  # DDP
 
 Flags are generated from ``PretrainConfig`` and ``EncoderConfig``, so their help is the
-configs' field documentation.
+configs' field documentation. When ``--out`` already holds an encoder trained with the same
+settings, it is reused (one line says so) rather than trained again, so a re-run pipeline keeps
+the encoder its finetuned runs were trained with. Exit status: 0 done or reused, 1 bad data or
+settings, 2 a bad command line, 130 Ctrl-C.
 """
 
 from __future__ import annotations
@@ -14,20 +17,16 @@ import argparse
 import dataclasses
 import sys
 import typing
-from typing import Any, NoReturn
+from pathlib import Path
+from typing import Any
 
+from costar_data.encoder.checkpoint import load
 from costar_data.encoder.config import EncoderConfig, PretrainConfig
+from costar_data.encoder.data import store_fingerprint
 from costar_data.encoder.errors import EncoderError
-from costar_data.encoder.train import pretrain
+from costar_data.encoder.train import CHECKPOINT_NAME, pretrain
 
 PROG = "costar-pretrain-encoder"
-
-
-class _Parser(argparse.ArgumentParser):
-    """Bad flags end in one line and exit status 1, like every other bad input."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(1, f"{PROG}: error: {message} (see --help)\n")
 
 
 def _scalar_type(hint: Any) -> type:
@@ -53,7 +52,8 @@ def _add_fields(parser: argparse.ArgumentParser, cls: type, title: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Pretrain the COSTAR Safe Task Encoder with "
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Pretrain the COSTAR Safe Task Encoder with "
                      "InfoNCE on a trajectory store; writes a checkpoint, metrics.csv and plots. "
                      "Under `torchrun --nproc_per_node N` it trains with DistributedDataParallel "
                      "and --groups is per rank (docs/SCALING.md).")
@@ -70,10 +70,35 @@ def _configs(args: argparse.Namespace) -> tuple[PretrainConfig, EncoderConfig]:
     return PretrainConfig(**pick(PretrainConfig)), EncoderConfig(**pick(EncoderConfig))
 
 
+def _already_trained(run: PretrainConfig, model: EncoderConfig) -> str | None:
+    """A line saying ``run.out`` holds an encoder trained with exactly these settings, or None
+    (no checkpoint there, an unreadable one, or other settings: train, replacing it)."""
+    path = Path(run.out) / CHECKPOINT_NAME
+    if not path.is_file():
+        return None
+    try:
+        encoder = load(path)
+    except EncoderError:
+        return None
+    saved = encoder.metadata["metrics"].get("pretrain_config")
+    if saved != dataclasses.asdict(run) or encoder.config != model:
+        return None
+    then = encoder.metadata["store"].get("segments")
+    now = store_fingerprint(run.store)["segments"]
+    changed = ("" if then == now
+               else f"; the store has changed since ({then} segments then, {now} now)")
+    return (f"{PROG}: {path} was trained with these settings; reusing it (sha256 "
+            f"{encoder.hash[:12]}){changed}; delete it or choose another --out to train again")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         run_config, model_config = _configs(args)
+        reused = _already_trained(run_config, model_config)
+        if reused is not None:
+            print(reused)
+            return 0
         result = pretrain(run_config, model_config, progress=not args.quiet)
     except (EncoderError, ValueError, OSError) as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""costar-pretrain-encoder: one real subprocess run, and every bad input as one line + exit 1."""
+"""costar-pretrain-encoder: one real subprocess run, every bad input as one line + exit 1, and
+argparse's usage errors with its exit 2."""
 
 from __future__ import annotations
 
@@ -45,16 +46,27 @@ def test_every_config_field_has_a_flag_with_its_help() -> None:
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--steps", "0"], "steps = 0: expected an integer >= 1"),
-    (["--arch", "rnn"], "argument --arch: invalid choice: 'rnn'"),
-    (["--steps", "many"], "argument --steps: invalid int value: 'many'"),
     (["--heads", "3"], "heads = 3: expected a divisor of width=64"),
     (["--batch-tasks", "1"], "batch_tasks = 1: expected an integer >= 2"),
     (["--eval-windows", "3"], "eval_windows = 3: expected an even integer >= 2"),
-    (["--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_bad_flags_fail_in_one_line(argv: list[str], message: str, capsys, tmp_path) -> None:
     assert _exit_code(["--out", str(tmp_path / "out"), *argv]) == 1
     _assert_one_line(capsys.readouterr().err, message)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--arch", "rnn"], "argument --arch: invalid choice: 'rnn'"),
+    (["--steps", "many"], "argument --steps: invalid int value: 'many'"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_unusable_command_lines_exit_2_as_argparse_does(argv: list[str], message: str, capsys,
+                                                        tmp_path) -> None:
+    assert _exit_code(["--out", str(tmp_path / "out"), *argv]) == 2
+    *usage, last = capsys.readouterr().err.strip().splitlines()
+    assert usage[0].startswith("usage: costar-pretrain-encoder")
+    assert last.startswith("costar-pretrain-encoder: error: ") and message in last
     assert not (tmp_path / "out").exists()
 
 
@@ -79,7 +91,7 @@ def _bad_stores(train_store: Path, one_task_store: Path, tmp_path: Path) -> list
         ([str(tmp_path / "missing")], "no such directory"),
         ([str(not_a_store)], "not a store: no segments/ directory"),
         ([str(one_task_store)], "1 task(s) with episodes; contrastive training needs at least 2"),
-        ([str(train_store), "--batch-tasks", "6"], "batch_tasks = 6: the store"),
+        ([str(train_store), "--batch-tasks", "9"], "has only 8 constraint labels"),  # 4 τ × A, B
     ]
     if not torch.cuda.is_available():
         cases.append(([str(train_store), "--device", "cuda"], "no CUDA device is available"))
