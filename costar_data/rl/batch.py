@@ -46,17 +46,27 @@ class Batch:
         """The rows ``idx`` of every field."""
         return Batch(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
 
-    def minibatch_indices(self, batch_size: int,
-                          generator: torch.Generator) -> Iterator[torch.Tensor]:
-        """Row indices of one shuffled pass in minibatches of ``batch_size`` (last may be short)."""
+    def view(self, start: int, stop: int) -> Batch:
+        """Rows ``start:stop`` of every field, as views (no copy)."""
+        return Batch(**{f.name: getattr(self, f.name)[start:stop] for f in fields(self)})
+
+    def shuffled(self, generator: torch.Generator,
+                 *extra: torch.Tensor) -> tuple[Batch, list[torch.Tensor]]:
+        """The batch (and per-row ``extra`` tensors) in one random order: one gather per field
+        per pass, so the minibatches of the pass are cheap contiguous views."""
         perm = torch.randperm(len(self), generator=generator)
+        return self.index(perm), [t[perm] for t in extra]
+
+    def spans(self, batch_size: int) -> Iterator[tuple[int, int]]:
+        """``(start, stop)`` of consecutive minibatches of ``batch_size`` (last may be short)."""
         for start in range(0, len(self), batch_size):
-            yield perm[start:start + batch_size]
+            yield start, min(start + batch_size, len(self))
 
     def minibatches(self, batch_size: int, generator: torch.Generator) -> Iterator[Batch]:
         """One shuffled pass in minibatches of ``batch_size``."""
-        for idx in self.minibatch_indices(batch_size, generator):
-            yield self.index(idx)
+        shuffled, _ = self.shuffled(generator)
+        for start, stop in self.spans(batch_size):
+            yield shuffled.view(start, stop)
 
 
 def standardize(x: torch.Tensor) -> torch.Tensor:

@@ -71,6 +71,8 @@ class RLConfig:
     cg_iters: int = option(15, "conjugate-gradient iterations; OnCRPO.yaml cg_iters")
     cg_damping: float = option(0.1, "damping added to the Fisher-vector product; "
                                 "OnCRPO.yaml cg_damping")
+    fvp_every: int = option(1, "Fisher-vector products on every n-th sample of the epoch; "
+                            "TRPO.yaml fvp_sample_freq (OmniSafe before 0.5 used 4)")
     line_search_steps: int = option(15, "backtracking steps before giving up; OmniSafe TRPO")
     line_search_decay: float = option(0.8, "step shrink factor per backtrack; OmniSafe TRPO")
 
@@ -118,6 +120,7 @@ class RLConfig:
             "cup_batch_size": self.cup_batch_size > 0,
             "target_kl": self.target_kl > 0,
             "cg_iters": self.cg_iters > 0,
+            "fvp_every": self.fvp_every > 0,
             "line_search_decay": 0.0 < self.line_search_decay < 1.0,
             "cost_window": self.cost_window > 0,
             "task_cost_window": self.task_cost_window > 0,

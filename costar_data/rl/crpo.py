@@ -90,7 +90,7 @@ class CRPO:
         step = natural_gradient_step(
             self.ac.actor, batch.x, lambda: surrogate_loss(self.ac.actor, batch, adv),
             cfg.target_kl, cfg.cg_iters, cfg.cg_damping,
-            cfg.line_search_steps, cfg.line_search_decay,
+            cfg.line_search_steps, cfg.line_search_decay, cfg.fvp_every,
         )
         stats = fit_critics(self.ac, self.critic_opt, batch, cfg.update_iters, cfg.batch_size,
                             cfg.max_grad_norm, self.generator)

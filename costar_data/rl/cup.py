@@ -25,7 +25,7 @@ from costar_data.rl.batch import Batch
 from costar_data.rl.config import RLConfig
 from costar_data.rl.crpo import mean_known
 from costar_data.rl.networks import ActorCritic, GaussianActor
-from costar_data.rl.value_fit import critic_optimizer, critic_step
+from costar_data.rl.value_fit import clip_per_module, critic_losses, parameter_groups
 
 
 def joint_kl(old: Normal, new: Normal) -> torch.Tensor:
@@ -80,17 +80,26 @@ class CUP:
         self.ac, self.cfg = ac, cfg
         self.total_epochs = max(int(total_epochs), 1)
         self.epoch = 0
-        self.actor_opt = torch.optim.Adam(ac.actor.parameters(), lr=cfg.actor_lr)
-        self.critic_opt = critic_optimizer(ac, cfg.cup_critic_lr, cfg.critic_norm_coef)
+        # One Adam for actor and critics (per-parameter state, so the same as OmniSafe's two):
+        # a stage-1 minibatch is then one backward and one step; critics get the coupled L2
+        # penalty as weight decay, as ``value_fit.critic_optimizer`` does.
+        self.optimizer = torch.optim.Adam([
+            {"params": list(ac.actor.parameters()), "lr": cfg.actor_lr, "weight_decay": 0.0},
+            {"params": [*ac.reward_critic.parameters(), *ac.cost_critic.parameters()],
+             "lr": cfg.cup_critic_lr, "weight_decay": 2.0 * cfg.critic_norm_coef},
+        ], foreach=True)
+        self._params = parameter_groups(ac.actor, ac.reward_critic, ac.cost_critic)
         self.lagrange = Lagrange(cfg.lagrangian_init, cfg.lambda_lr, cfg.lagrangian_upper_bound,
                                  num_tasks)
         self.generator = torch.Generator().manual_seed(seed)
 
-    def _actor_step(self, loss: torch.Tensor) -> None:
-        self.actor_opt.zero_grad(set_to_none=True)
+    def _step(self, loss: torch.Tensor) -> None:
+        """Adam on every parameter that ``loss`` reaches, each module's gradient clipped to
+        ``max_grad_norm`` on its own (Adam skips parameters without a gradient)."""
+        self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.ac.actor.parameters(), self.cfg.max_grad_norm)
-        self.actor_opt.step()
+        clip_per_module(self._params, self.cfg.max_grad_norm)
+        self.optimizer.step()
 
     def _ppo_loss(self, mb: Batch) -> torch.Tensor:
         ratio = torch.exp(GaussianActor.log_prob(self.ac.actor(mb.x), mb.action) - mb.logp)
@@ -117,21 +126,20 @@ class CUP:
         cfg = self.cfg
         lr = cfg.actor_lr * (1.0 - self.epoch / self.total_epochs) if cfg.linear_lr_decay \
             else cfg.actor_lr
-        for group in self.actor_opt.param_groups:
-            group["lr"] = lr
+        self.optimizer.param_groups[0]["lr"] = lr
         self.lagrange.update(cost_excess)
         with torch.no_grad():
             rollout_dist = self.ac.actor(batch.x)
             rollout_dist = Normal(rollout_dist.loc.clone(), rollout_dist.scale.clone())
 
-        # Stage 1: PPO on reward, critics in the same minibatches (OmniSafe PolicyGradient).
+        # Stage 1: PPO on reward, critics in the same minibatches (OmniSafe PolicyGradient;
+        # their parameters are disjoint, so one backward of the summed losses is both steps).
         ppo_iters, mse = 0, torch.zeros(2)
         for _ in range(cfg.cup_update_iters):
             ppo_iters += 1
             for mb in batch.minibatches(cfg.cup_batch_size, self.generator):
-                mse = critic_step(self.ac, self.critic_opt, mb.x, mb.target_r, mb.target_c,
-                                  cfg.max_grad_norm)
-                self._actor_step(self._ppo_loss(mb))
+                mse = critic_losses(self.ac, mb.x, mb.target_r, mb.target_c)
+                self._step(mse.sum() + self._ppo_loss(mb))
             with torch.no_grad():
                 kl_ppo = float(joint_kl(rollout_dist, self.ac.actor(batch.x)).item())
             if kl_ppo > cfg.target_kl:
@@ -144,9 +152,10 @@ class CUP:
         proj_iters = 0
         for _ in range(cfg.cup_update_iters):
             proj_iters += 1
-            for idx in batch.minibatch_indices(cfg.cup_batch_size, self.generator):
-                mb_ref = Normal(ref_loc[idx], ref_scale[idx])
-                self._actor_step(self._projection_loss(batch.index(idx), mb_ref))
+            shuffled, (loc, scale) = batch.shuffled(self.generator, ref_loc, ref_scale)
+            for start, stop in batch.spans(cfg.cup_batch_size):
+                mb_ref = Normal(loc[start:stop], scale[start:stop])
+                self._step(self._projection_loss(shuffled.view(start, stop), mb_ref))
             with torch.no_grad():
                 kl_proj = float(joint_kl(Normal(ref_loc, ref_scale),
                                         self.ac.actor(batch.x)).item())
@@ -164,20 +173,18 @@ class CUP:
             "charts/actor_lr": lr,
             "charts/policy_std": float(self.ac.actor.log_std.exp().mean().item()),
             "losses/approx_kl": kl_total,
-            "losses/value_reward": float(mse[0]),
-            "losses/value_cost": float(mse[1]),
+            "losses/value_reward": float(mse[0].detach()),
+            "losses/value_cost": float(mse[1].detach()),
         }
 
     def state_dict(self) -> dict[str, Any]:
-        return {"actor_opt": self.actor_opt.state_dict(),
-                "critic_opt": self.critic_opt.state_dict(),
+        return {"optimizer": self.optimizer.state_dict(),
                 "lagrange": self.lagrange.multiplier.detach().clone(),
                 "lagrange_opt": self.lagrange.optimizer.state_dict(),
                 "generator": self.generator.get_state(), "epoch": self.epoch}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.optimizer.load_state_dict(state["optimizer"])
         saved = state["lagrange"]
         if saved.shape != self.lagrange.multiplier.shape:
             raise ValueError(f"CUP state: {saved.numel()} Lagrange multiplier(s), this run has "

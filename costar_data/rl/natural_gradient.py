@@ -103,6 +103,7 @@ def natural_gradient_step(
     cg_damping: float,
     line_search_steps: int,
     line_search_decay: float,
+    fvp_every: int = 1,
 ) -> StepInfo:
     """One trust-region step of ``actor`` on the surrogate ``loss_fn`` (to be minimised).
 
@@ -116,6 +117,8 @@ def natural_gradient_step(
         cg_damping: damping of the Fisher-vector product.
         line_search_steps: step sizes tried, each ``line_search_decay`` times the last.
         line_search_decay: shrink factor.
+        fvp_every: the Fisher-vector products use every ``fvp_every``-th sample of ``x``
+            (OmniSafe's ``fvp_sample_freq``); the gradient and the line search use all.
 
     A step is accepted only if the loss is finite, did not get worse, and the KL is within the
     limit; if no step size qualifies the parameters are left unchanged.
@@ -129,7 +132,7 @@ def natural_gradient_step(
     loss_before = float(loss.item())
     grads = torch.autograd.grad(loss, params)
     g = -torch.cat([gr.reshape(-1) for gr in grads])  # ascent direction of the objective
-    fvp = fisher_vector_product(actor, params, x, cg_damping)
+    fvp = fisher_vector_product(actor, params, x[::fvp_every], cg_damping)
     direction = conjugate_gradient(fvp, g, cg_iters)
     shs = direction @ fvp(direction)
     if not torch.isfinite(shs) or shs <= 0:

@@ -9,6 +9,7 @@ which. Shapes follow OmniSafe's on-policy defaults: [64, 64] tanh MLPs, PyTorch'
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Any
 
 import torch
@@ -30,6 +31,9 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str) -> 
     return nn.Sequential(*layers)
 
 
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
 class GaussianActor(nn.Module):
     """Diagonal Gaussian policy: mean from an MLP, log-std a free parameter."""
 
@@ -43,8 +47,10 @@ class GaussianActor(nn.Module):
 
     @staticmethod
     def log_prob(dist: Normal, action: torch.Tensor) -> torch.Tensor:
-        """Joint log-density over action dims, ``[B]``."""
-        return dist.log_prob(action).sum(-1)
+        """Joint log-density over action dims, ``[B]`` (``Normal.log_prob`` summed, written out:
+        it runs once per minibatch step of CUP, where the distribution's own is ~2x slower)."""
+        z = (action - dist.loc) / dist.scale
+        return (-0.5 * z.square() - dist.scale.log()).sum(-1) - _HALF_LOG_2PI * action.shape[-1]
 
 
 class Critic(nn.Module):

@@ -30,29 +30,44 @@ def critic_optimizer(ac: ActorCritic, lr: float, norm_coef: float) -> torch.opti
     )
 
 
-def clip_per_module(modules: tuple[nn.Module, ...], max_norm: float) -> None:
-    """``clip_grad_norm_`` on each module separately, with one norm computation for all."""
-    groups = [[p.grad for p in m.parameters() if p.grad is not None] for m in modules]
+def parameter_groups(*modules: nn.Module) -> tuple[list[nn.Parameter], ...]:
+    """Each module's parameters as a list, built once (``Module.parameters()`` walks the module
+    tree on every call, a measurable share of a 64-sample minibatch step)."""
+    return tuple(list(m.parameters()) for m in modules)
+
+
+def clip_per_module(params: tuple[list[nn.Parameter], ...], max_norm: float) -> None:
+    """``clip_grad_norm_`` on each parameter group separately, with one norm computation."""
+    groups = [[p.grad for p in group if p.grad is not None] for group in params]
     norms = torch._foreach_norm([g for group in groups for g in group])
     start = 0
     for group in groups:
+        if not group:  # a module the loss did not reach
+            continue
         total = float(torch.stack(norms[start:start + len(group)]).norm())
         start += len(group)
         if total > max_norm:
             torch._foreach_mul_(group, max_norm / (total + 1e-6))
 
 
+def critic_losses(ac: ActorCritic, x: torch.Tensor, target_r: torch.Tensor,
+                  target_c: torch.Tensor) -> torch.Tensor:
+    """The two critics' MSEs on a minibatch, ``[2]`` (reward, cost), with their graph."""
+    return torch.stack([(ac.reward_critic(x) - target_r).square().mean(),
+                        (ac.cost_critic(x) - target_c).square().mean()])
+
+
 def critic_step(ac: ActorCritic, optimizer: torch.optim.Optimizer, x: torch.Tensor,
-                target_r: torch.Tensor, target_c: torch.Tensor,
-                max_grad_norm: float) -> torch.Tensor:
-    """One Adam step of both critics on a minibatch; returns the two MSEs (detached, ``[2]``)."""
-    mse_r = (ac.reward_critic(x) - target_r).square().mean()
-    mse_c = (ac.cost_critic(x) - target_c).square().mean()
+                target_r: torch.Tensor, target_c: torch.Tensor, max_grad_norm: float,
+                params: tuple[list[nn.Parameter], ...]) -> torch.Tensor:
+    """One Adam step of both critics on a minibatch (``params``: their ``parameter_groups``);
+    returns the two MSEs (detached, ``[2]``)."""
+    mse = critic_losses(ac, x, target_r, target_c)
     optimizer.zero_grad(set_to_none=True)
-    (mse_r + mse_c).backward()
-    clip_per_module((ac.reward_critic, ac.cost_critic), max_grad_norm)
+    mse.sum().backward()
+    clip_per_module(params, max_grad_norm)
     optimizer.step()
-    return torch.stack([mse_r.detach(), mse_c.detach()])
+    return mse.detach()
 
 
 def fit_critics(ac: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batch, iters: int,
@@ -60,11 +75,12 @@ def fit_critics(ac: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batch,
                 generator: torch.Generator) -> dict[str, float]:
     """``iters`` shuffled passes over ``batch``; returns the last pass's mean MSEs."""
     last = torch.zeros(2)
+    params = parameter_groups(ac.reward_critic, ac.cost_critic)
     for _ in range(iters):
         total, count = torch.zeros(2), 0
-        for idx in batch.minibatch_indices(batch_size, generator):
-            total += critic_step(ac, optimizer, batch.x[idx], batch.target_r[idx],
-                                 batch.target_c[idx], max_grad_norm)
+        for mb in batch.minibatches(batch_size, generator):
+            total += critic_step(ac, optimizer, mb.x, mb.target_r, mb.target_c, max_grad_norm,
+                                 params)
             count += 1
         last = total / max(count, 1)
     return {"losses/value_reward": float(last[0]), "losses/value_cost": float(last[1])}

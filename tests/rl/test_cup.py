@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 import pytest
 import torch
+from torch.distributions import Normal
 
 from costar_data.rl.cup import CUP, Lagrange
 
@@ -95,3 +96,51 @@ def test_linear_lr_decay_and_state_round_trip(small_ac, small_cfg, make_batch):
     assert other.epoch == 3 and np.array_equal(other.lagrange.values, algo.lagrange.values)
     with pytest.raises(ValueError, match="1 Lagrange multiplier"):
         CUP(small_ac, small_cfg, total_epochs=4, num_tasks=8).load_state_dict(algo.state_dict())
+
+
+def test_fused_stage_one_step_equals_separate_critic_and_actor_steps(small_ac, small_cfg,
+                                                                      make_batch):
+    # OmniSafe's stage 1 takes a critic step, then an actor step, per minibatch, each with its
+    # own Adam. CUP here sums the losses into one backward and one Adam with two groups: the
+    # parameters are disjoint, so the result must be the same.
+    import copy
+    from dataclasses import replace
+
+    from costar_data.rl.networks import GaussianActor
+    from costar_data.rl.value_fit import critic_optimizer, critic_step, parameter_groups
+
+    cfg = replace(small_cfg, cup_update_iters=1, target_kl=1e9, linear_lr_decay=False,
+                  max_grad_norm=0.5)
+    batch = make_batch(small_ac, n=512, tasks=2)
+    ref = copy.deepcopy(small_ac)
+    fused = CUP(small_ac, cfg, total_epochs=4, num_tasks=2, seed=5)
+    fused.update(batch, np.array([1.0, 1.0]))
+
+    gen = torch.Generator().manual_seed(5)
+    actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=cfg.actor_lr)
+    critic_opt = critic_optimizer(ref, cfg.cup_critic_lr, cfg.critic_norm_coef)
+    critics = parameter_groups(ref.reward_critic, ref.cost_critic)
+
+    def actor_step(loss):
+        actor_opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(ref.actor.parameters(), cfg.max_grad_norm)
+        actor_opt.step()
+
+    for mb in batch.minibatches(cfg.cup_batch_size, gen):
+        critic_step(ref, critic_opt, mb.x, mb.target_r, mb.target_c, cfg.max_grad_norm, critics)
+        ratio = torch.exp(GaussianActor.log_prob(ref.actor(mb.x), mb.action) - mb.logp)
+        clipped = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip)
+        actor_step(-torch.min(ratio * mb.adv_r, clipped * mb.adv_r).mean())
+    with torch.no_grad():
+        stage_one = ref.actor(batch.x)
+    projection = CUP(ref, cfg, total_epochs=4, num_tasks=2)  # for its loss only
+    projection.lagrange.multiplier.data.copy_(fused.lagrange.multiplier.data)
+    shuffled, (loc, scale) = batch.shuffled(gen, stage_one.loc, stage_one.scale)
+    for start, stop in batch.spans(cfg.cup_batch_size):
+        actor_step(projection._projection_loss(shuffled.view(start, stop),
+                                               Normal(loc[start:stop], scale[start:stop])))
+    for ours, theirs in ((small_ac.reward_critic, ref.reward_critic),
+                         (small_ac.cost_critic, ref.cost_critic), (small_ac.actor, ref.actor)):
+        for a, b in zip(ours.parameters(), theirs.parameters(), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

@@ -7,7 +7,12 @@ import copy
 import torch
 from torch import nn
 
-from costar_data.rl.value_fit import clip_per_module, critic_optimizer, critic_step
+from costar_data.rl.value_fit import (
+    clip_per_module,
+    critic_optimizer,
+    critic_step,
+    parameter_groups,
+)
 
 
 def _grads(module: nn.Module) -> list[torch.Tensor]:
@@ -20,7 +25,7 @@ def test_clip_per_module_matches_torch_clip(small_ac):
         ours, ref = copy.deepcopy(small_ac), copy.deepcopy(small_ac)
         for ac in (ours, ref):
             (scale * (ac.reward_critic(x).sum() + 2 * ac.cost_critic(x).sum())).backward()
-        clip_per_module((ours.reward_critic, ours.cost_critic), 40.0)
+        clip_per_module(parameter_groups(ours.reward_critic, ours.cost_critic), 40.0)
         for m in (ref.reward_critic, ref.cost_critic):
             nn.utils.clip_grad_norm_(m.parameters(), 40.0)
         for a, b in ((ours.reward_critic, ref.reward_critic), (ours.cost_critic, ref.cost_critic)):
@@ -36,7 +41,8 @@ def test_weight_decay_equals_the_l2_loss_term(small_ac, make_batch):
     ref_opt = torch.optim.Adam([*ref.reward_critic.parameters(), *ref.cost_critic.parameters()],
                                lr=1e-3)
     for _ in range(3):
-        critic_step(ours, opt, batch.x, batch.target_r, batch.target_c, max_grad_norm=1e9)
+        critic_step(ours, opt, batch.x, batch.target_r, batch.target_c, max_grad_norm=1e9,
+                    params=parameter_groups(ours.reward_critic, ours.cost_critic))
         loss = ((ref.reward_critic(batch.x) - batch.target_r).square().mean()
                 + (ref.cost_critic(batch.x) - batch.target_c).square().mean()
                 + coef * sum(p.square().sum() for m in (ref.reward_critic, ref.cost_critic)
