@@ -1,4 +1,4 @@
-"""Trajectory-store benchmark: our MCAP store against Parquet, Minari-style HDF5 and raw .npy.
+"""Trajectory-store benchmark: our MCAP store against Parquet, Minari, HDF5 and raw .npy.
 
 The same synthetic data (random-walk observations with next_obs[t] = obs[t + 1], as in a real
 trajectory; 1000-step episodes, 8 tasks taking turns) is written and read back by each format.
@@ -34,7 +34,7 @@ import pyarrow.parquet as pq
 from costar_data.store import EpisodeData, Store
 from costar_data.tasks import suite
 
-FORMATS = ("costar", "parquet", "hdf5", "npy")
+FORMATS = ("costar", "minari", "parquet", "hdf5", "npy")
 OPERATIONS = ("write", "read_all", "read_task")
 FIELDS = ("obs", "action", "reward", "next_obs", "cost", "threshold", "terminated", "truncated")
 OBS_DIM, ACT_DIM, STEPS, N_TASKS = 60, 2, 1000, 8
@@ -113,7 +113,7 @@ def parquet_read(path: Path, task: str | None) -> dict[str, np.ndarray]:
     return out
 
 
-# --- Minari-style HDF5 (a group per episode) ---------------------------------------------------
+# --- hand-read HDF5 (a Minari-like group per episode) -------------------------------------------
 
 _H5_NAMES = {"obs": "observations", "action": "actions", "reward": "rewards",
              "next_obs": "next_observations", "cost": "costs", "threshold": "thresholds",
@@ -147,6 +147,64 @@ def hdf5_read(path: Path, task: str | None) -> dict[str, np.ndarray]:
         return out
 
 
+# --- Minari (its own writer and reader) ---------------------------------------------------------
+
+_MINARI_ID = "bench/store-v0"
+
+
+def _minari_root(path: Path) -> None:
+    os.environ["MINARI_DATASETS_PATH"] = str(path)  # Minari finds datasets by id under it
+
+
+def minari_write(data: list, path: Path) -> None:
+    """``create_dataset_from_buffers`` (default HDF5 storage), with the layout
+    ``costar-data export --format minari`` writes: steps + 1 observations, cost / τ / task id in
+    infos (entry 0 the reset's), each episode's task id in its metadata."""
+    import warnings
+
+    import gymnasium
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    _minari_root(path)
+    buffers = [EpisodeBuffer(
+        observations=np.concatenate([e["obs"], e["next_obs"][-1:]]), actions=e["action"],
+        rewards=e["reward"], terminations=e["terminated"], truncations=e["truncated"],
+        infos={"cost": np.concatenate([[0.0], e["cost"]]).astype(np.float32),
+               "threshold": np.concatenate([e["threshold"][:1], e["threshold"]]),
+               "task_id": [e["task"]] * (STEPS + 1)}) for e in data]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no author, env spec or permalink: a benchmark
+        dataset = minari.create_dataset_from_buffers(
+            _MINARI_ID, buffers, algorithm_name="random",
+            observation_space=gymnasium.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
+            action_space=gymnasium.spaces.Box(-1, 1, (ACT_DIM,), np.float32))
+    dataset.storage.update_episode_metadata([{"task_id": e["task"]} for e in data])
+    _fsync_tree(path)
+
+
+def minari_read(path: Path, task: str | None) -> dict[str, np.ndarray]:
+    """What a Minari user runs: ``load_dataset(id).iterate_episodes()``, arrays concatenated;
+    one task's episodes picked by their metadata (Minari has no per-task index)."""
+    import minari
+
+    _minari_root(path)
+    dataset = minari.load_dataset(_MINARI_ID)
+    indices = None
+    if task is not None:
+        indices = [i for i, m in enumerate(dataset.storage.get_episode_metadata(
+            range(dataset.total_episodes))) if m["task_id"] == task]
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
+    for ep in dataset.iterate_episodes(indices):
+        for name, value in (("obs", ep.observations[:-1]), ("next_obs", ep.observations[1:]),
+                            ("action", ep.actions), ("reward", ep.rewards),
+                            ("cost", ep.infos["cost"][1:]),
+                            ("threshold", ep.infos["threshold"][1:]),
+                            ("terminated", ep.terminations), ("truncated", ep.truncations)):
+            parts[name].append(value)
+    return {name: np.concatenate(values) for name, values in parts.items()}
+
+
 # --- raw .npy ----------------------------------------------------------------------------------
 
 def npy_write(data: list, path: Path) -> None:
@@ -168,10 +226,11 @@ def npy_read(path: Path, task: str | None) -> dict[str, np.ndarray]:
     return {name: np.load(path / f"{name}.npy", mmap_mode="r")[rows] for name in FIELDS}
 
 
-WRITERS = {"costar": costar_write, "parquet": parquet_write, "hdf5": hdf5_write,
-           "npy": npy_write}
-READERS = {"costar": costar_read, "parquet": parquet_read, "hdf5": hdf5_read, "npy": npy_read}
-SUFFIX = {"costar": "", "parquet": ".parquet", "hdf5": ".h5", "npy": ""}
+WRITERS = {"costar": costar_write, "minari": minari_write, "parquet": parquet_write,
+           "hdf5": hdf5_write, "npy": npy_write}
+READERS = {"costar": costar_read, "minari": minari_read, "parquet": parquet_read,
+           "hdf5": hdf5_read, "npy": npy_read}
+SUFFIX = {"costar": "", "minari": "", "parquet": ".parquet", "hdf5": ".h5", "npy": ""}
 
 
 def _rss() -> int:
@@ -291,9 +350,14 @@ def main() -> None:
         "the same checksum. `× npy` is npy time / this time; `costar × this` is this time / "
         "costar time (how many times faster costar is).", "",
         "Formats: **costar** = `Store.writer` / `Store.load` (MCAP, zstd chunk per episode, "
-        "CRC-checked on read); **parquet** = pyarrow `write_table` defaults (snappy), one row per "
+        "CRC-checked on read); **minari** = Minari's own API, what its users run: "
+        "`minari.create_dataset_from_buffers` (default HDF5 storage; the layout "
+        "`costar-data export --format minari` writes) and `minari.load_dataset(id)"
+        ".iterate_episodes()` with the arrays concatenated, one task's episodes chosen by their "
+        "episode metadata; **parquet** = pyarrow `write_table` defaults (snappy), one row per "
         "transition, vectors as fixed-size lists, task read with `filters=`; **hdf5** = h5py, "
-        "Minari-style group per episode, uncompressed, `read_direct` into preallocated arrays; "
+        "a Minari-like group per episode, uncompressed, `read_direct` into preallocated arrays "
+        "(a hand-optimised reader, not Minari's); "
         "**npy** = one `.npy` per field, task read by row mask on an mmap. Writes include fsync.",
         "", *_table(results, args.episodes, args.rounds), "", "## Targets", "",
         "| target | measured | met |", "|---|---|---|",

@@ -19,6 +19,7 @@ import numpy as np
 from costar_data.store.catalog import partial_names
 from costar_data.store.errors import StoreError
 from costar_data.store.export import export_parquet
+from costar_data.store.export_minari import export_minari
 from costar_data.store.reader import Store
 from costar_data.store.recovery import RecoveryResult, partial_in_use, recover_store
 from costar_data.store.verify import verify_file, verify_store
@@ -51,14 +52,19 @@ def _parser() -> argparse.ArgumentParser:
                                          "original moves to segments/.recovered/.")
     recover.add_argument("store", type=Path, help="store directory")
 
-    export = sub.add_parser("export", help="write one row per transition to Parquet",
+    export = sub.add_parser("export", help="write transitions to Parquet or a Minari dataset",
                             description="Export transitions (task, episode, t, obs, action, "
                                         "reward, next_obs, cost, threshold, terminated, "
-                                        "truncated) to one Parquet file.")
+                                        "truncated) to one Parquet file, or as a Minari dataset "
+                                        "(per-step cost, threshold and task_id in its infos; "
+                                        "needs pip install \"costar_data[minari]\").")
     export.add_argument("store", type=Path, help="store directory")
-    export.add_argument("out", type=Path, help="output file (written aside, then renamed)")
-    export.add_argument("--format", choices=["parquet"], default="parquet",
-                        help="output format (default: parquet, the only one for now)")
+    export.add_argument("out", type=Path,
+                        help="parquet: output file; minari: dataset id such as "
+                             "costar/PointGoal/example-v0, written under $MINARI_DATASETS_PATH "
+                             "(default ~/.minari/datasets). Written aside, then renamed")
+    export.add_argument("--format", choices=["parquet", "minari"], default="parquet",
+                        help="output format (default: parquet)")
     export.add_argument("--task", action="append", default=None, metavar="TASK_ID",
                         help="export only this task id (repeat for several; default all)")
     return parser
@@ -184,6 +190,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _verify(args.target)
         elif args.command == "recover":
             return _recover(Store(args.store))
+        elif args.command == "export" and args.format == "minari":
+            where, episodes, steps = export_minari(Store(args.store), str(args.out), args.task)
+            print(f"wrote {episodes} episodes ({steps} transitions) to Minari dataset "
+                  f"{args.out} at {where}")
         elif args.command == "export":
             n = export_parquet(Store(args.store), args.out, args.task)
             print(f"wrote {n} transitions to {args.out}")
