@@ -207,7 +207,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; {_INTERRUPTED[args.command]}", file=sys.stderr)
+        return 130
     return 0
+
+
+_INTERRUPTED = {
+    "info": "nothing changed",
+    "verify": "nothing changed",
+    "recover": "originals stay in segments/.recovered/; run the same command again to finish",
+    "export": "nothing written (the output is written aside and renamed only when complete)",
+}
 
 
 if __name__ == "__main__":
