@@ -208,6 +208,21 @@ class TaskSpec:
         """Accept a TaskSpec or its id."""
         return task if isinstance(task, TaskSpec) else cls.from_id(task)
 
+    def constraint_at(self, step: int) -> TaskSpec:
+        """The cost function and τ active at env step ``step``, as a constant-schedule task.
+
+        A hashable label of "which constraint holds now": ``PointGoal:A>B@500:tau=20`` gives
+        ``PointGoal:A:tau=20`` before step 500 and ``PointGoal:B:tau=20`` from it;
+        ``SwimmerVelocity:half@500:tau=25`` gives ``...:const:...`` then ``...:half@0:...``.
+        Two tasks whose ``constraint_at`` agree over a span of steps cannot be told apart there.
+        """
+        schedule = self.parsed_schedule
+        if isinstance(schedule, GoalSchedule):
+            return TaskSpec(self.env, schedule.layout_at(step), self.threshold)
+        factor = schedule.factor_at(step)
+        constant = "const" if factor == 1.0 else str(VelocitySchedule(factor, 0))
+        return TaskSpec(self.env, constant, self.threshold)
+
     def to_dict(self) -> dict[str, object]:
         return {"id": self.id, "env": self.env, "schedule": self.schedule,
                 "threshold": self.threshold}

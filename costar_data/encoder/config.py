@@ -11,6 +11,8 @@ from typing import Any
 
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
+TOKENS = ("paper", "invariant")  # token layouts, see tokens.py
+LABELS = ("task", "constraint")  # contrastive labels, see windows.py
 
 
 def _field(default: Any, help: str, **extra: Any) -> Any:
@@ -50,9 +52,16 @@ class EncoderConfig:
     temperature: float = _field(
         0.1, "InfoNCE temperature of the cosine similarity; kept so finetuning uses the same loss"
     )
+    tokens: str = _field(
+        "invariant",
+        "token features derived from the raw transition: 'invariant' (world-frame hazard lidar "
+        "on Goal envs, speed-by-cost histogram on Velocity envs) or 'paper' (raw concat)",
+        choices=TOKENS,
+    )
 
     def __post_init__(self) -> None:
         _require(self.window >= 1, "window", "an integer >= 1", self.window)
+        _require(self.tokens in TOKENS, "tokens", f"one of {', '.join(TOKENS)}", self.tokens)
         _require(self.arch in ARCHS, "arch", f"one of {', '.join(ARCHS)}", self.arch)
         for name in ("width", "heads", "layers", "ff_width", "mlp_hidden", "residual_hidden",
                      "z_dim"):
@@ -72,7 +81,14 @@ class PretrainConfig:
     out: str = _field("runs/encoder", "output directory: checkpoint, metrics CSV and plots")
     steps: int = _field(500, "optimiser steps")
     batch_tasks: int | None = _field(
-        None, "N: distinct tasks per InfoNCE problem (default: every task in the store)"
+        None, "N: distinct labels (tasks, or constraints) per InfoNCE problem (default: all)"
+    )
+    labels: str = _field(
+        "constraint",
+        "contrastive labels: 'constraint' (the cost function and τ active over the window; "
+        "windows across a switch are not drawn; positives from different episodes) or 'task' "
+        "(the paper's: the task id, any window, positives from any episode)",
+        choices=LABELS,
     )
     groups: int = _field(
         8, "independent InfoNCE problems per step, each N tasks × 2 windows (batch = 2·N·groups)"
@@ -95,6 +111,7 @@ class PretrainConfig:
         _require(self.batch_tasks is None or self.batch_tasks >= 2, "batch_tasks",
                  "an integer >= 2 (InfoNCE needs negatives)", self.batch_tasks)
         _require(self.groups >= 1, "groups", "an integer >= 1", self.groups)
+        _require(self.labels in LABELS, "labels", f"one of {', '.join(LABELS)}", self.labels)
         _require(self.lr > 0, "lr", "a number > 0", self.lr)
         _require(self.weight_decay >= 0, "weight_decay", "a number >= 0", self.weight_decay)
         _require(0 < self.heldout_fraction < 1, "heldout_fraction", "a number in (0, 1)",

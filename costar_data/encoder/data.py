@@ -75,11 +75,14 @@ def store_sampler(
     seed: int,
     normaliser: Normaliser | None = None,
     device: str | torch.device = "cpu",
+    tokens: str | None = None,
+    labels: str = "constraint",
 ) -> tuple[list[TaskSpec], WindowSampler]:
-    """The store's tasks and a window sampler over all of them (what finetuning rebuilds)."""
+    """The store's tasks and a window sampler over all of them (what finetuning rebuilds);
+    ``tokens`` and ``labels`` as ``WindowSampler`` takes them."""
     tasks, arrays = load_tasks(store)
     sampler = WindowSampler([task.id for task in tasks], arrays, window, heldout_fraction, seed,
-                            normaliser, device)
+                            normaliser, device, tokens=tokens, labels=labels)
     return tasks, sampler
 
 

@@ -7,6 +7,12 @@ the known tasks is this?) and, unlike in-batch retrieval, does not depend on the
 
 Held-out bound: the held-out windows of each task are paired up (0 with 1, 2 with 3, …) into
 InfoNCE problems over all n_tasks tasks, so its log N is log n_tasks.
+
+With constraint labels (``WindowSampler(labels="constraint")``) the same two numbers are also
+computed over labels: prototypes of each label's training windows, held-out windows that lie
+wholly inside one constraint, and held-out pairs drawn as training pairs are (positives from
+different episodes, unless some label has a single held-out episode, as in a tiny store);
+``label_*`` fields, NaN under task labels.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from torch.nn import functional
 from costar_data.encoder.ambiguity import compatible_tasks
 from costar_data.encoder.infonce import info_nce
 from costar_data.encoder.model import SafeTaskEncoder
-from costar_data.encoder.windows import WindowBatch, WindowSampler
+from costar_data.encoder.windows import PairBatch, WindowBatch, WindowSampler
 from costar_data.tasks import TaskSpec
 
 # Windows encoded per forward pass during evaluation (bounds memory, not results).
@@ -36,6 +42,10 @@ class EvalSet:
     queries: WindowBatch  # [n_tasks * M] held-out windows, task-major
     compatible: np.ndarray  # [n_tasks * M, n_tasks] bool: tasks a query coincides with
     n_tasks: int
+    label_prototypes: WindowBatch | None = None  # [n_labels * P] training windows, label-major
+    label_queries: WindowBatch | None = None  # [n_labels * M] held-out windows, label-major
+    label_pairs: PairBatch | None = None  # [M / 2, n_labels] held-out pairs
+    n_labels: int = 0
 
     @classmethod
     def draw(
@@ -49,7 +59,14 @@ class EvalSet:
             tasks, query.task.cpu().numpy(), query.t_first.cpu().numpy(),
             query.t_last.cpu().numpy(),
         )
-        return cls(proto, query, compatible, sampler.n_tasks)
+        if sampler.labels == "task":
+            return cls(proto, query, compatible, sampler.n_tasks)
+        return cls(proto, query, compatible, sampler.n_tasks,
+                   sampler.sample_label_windows("train", prototypes, generator),
+                   sampler.sample_label_windows("heldout", queries, generator),
+                   sampler.sample_pairs(queries // 2, sampler.n_labels, generator, "heldout",
+                                        bool((sampler.label_episodes("heldout") >= 2).all())),
+                   sampler.n_labels)
 
 
 @dataclass(frozen=True)
@@ -68,6 +85,9 @@ class EvalResult:
     z: np.ndarray  # [windows, z_dim] held-out z, for plots
     task: np.ndarray  # [windows] true task index
     predicted: np.ndarray  # [windows] predicted task index
+    label_accuracy: float = math.nan  # nearest label prototype, held-out single-label windows
+    label_mi_bound: float = math.nan  # log n_labels − held-out InfoNCE over labels
+    label_log_n: float = math.nan  # log n_labels
 
 
 def encode_batch(model: SafeTaskEncoder, windows: WindowBatch) -> torch.Tensor:
@@ -79,14 +99,35 @@ def encode_batch(model: SafeTaskEncoder, windows: WindowBatch) -> torch.Tensor:
         ])
 
 
+def _nearest_prototype(model: SafeTaskEncoder, prototypes: WindowBatch, queries: WindowBatch,
+                       n: int) -> tuple[torch.Tensor, np.ndarray]:
+    """z of the queries and the index of their most cosine-similar class prototype."""
+    proto_z = functional.normalize(encode_batch(model, prototypes), dim=-1)
+    centres = functional.normalize(proto_z.reshape(n, -1, proto_z.shape[-1]).mean(1), dim=-1)
+    z = encode_batch(model, queries)
+    return z, (functional.normalize(z, dim=-1) @ centres.T).argmax(dim=-1).cpu().numpy()
+
+
+def _label_metrics(model: SafeTaskEncoder, eval_set: EvalSet) -> dict[str, float]:
+    if eval_set.label_prototypes is None or eval_set.label_queries is None:
+        return {}
+    assert eval_set.label_pairs is not None
+    n = eval_set.n_labels
+    _, predicted = _nearest_prototype(model, eval_set.label_prototypes, eval_set.label_queries, n)
+    truth = eval_set.label_queries.label.cpu().numpy()
+    pairs = eval_set.label_pairs
+    with torch.no_grad():
+        held = info_nce(model(pairs.anchor.tokens, pairs.anchor.mask),
+                        model(pairs.positive.tokens, pairs.positive.mask), model.config.temperature)
+    return {"label_accuracy": float((predicted == truth).mean()),
+            "label_mi_bound": held.mi_bound, "label_log_n": math.log(n)}
+
+
 def evaluate(model: SafeTaskEncoder, eval_set: EvalSet) -> EvalResult:
     """Held-out metrics of ``model`` (left in eval mode; the caller restores train mode)."""
     model.eval()
     n = eval_set.n_tasks
-    proto_z = functional.normalize(encode_batch(model, eval_set.prototypes), dim=-1)
-    prototypes = functional.normalize(proto_z.reshape(n, -1, proto_z.shape[-1]).mean(1), dim=-1)
-    z = encode_batch(model, eval_set.queries)
-    predicted = (functional.normalize(z, dim=-1) @ prototypes.T).argmax(dim=-1).cpu().numpy()
+    z, predicted = _nearest_prototype(model, eval_set.prototypes, eval_set.queries, n)
     task = eval_set.queries.task.cpu().numpy()
     correct = predicted == task
     ambiguous = eval_set.compatible.sum(axis=1) > 1
@@ -106,4 +147,5 @@ def evaluate(model: SafeTaskEncoder, eval_set: EvalSet) -> EvalResult:
         z=z.cpu().numpy(),
         task=task,
         predicted=predicted,
+        **_label_metrics(model, eval_set),
     )

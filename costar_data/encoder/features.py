@@ -1,8 +1,9 @@
-"""Token features: one row per transition, concat(s, a, r, s', c, τ), and their normalisation.
+"""Raw tokens: one row per transition, concat(s, a, r, s', c, τ), and their normalisation.
 
-The column order is fixed here and nowhere else: obs (obs_dim), action (act_dim), reward,
-next_obs (obs_dim), cost, threshold. The last two columns are the window's safety part, which
-the safe residual block E2 reads.
+The raw column order is fixed here and nowhere else: obs (obs_dim), action (act_dim), reward,
+next_obs (obs_dim), cost, threshold. This is what callers hand the encoder; ``tokens.py``
+derives the features the model reads from it. The last two columns of raw and derived tokens
+are the window's safety part, which the safe residual block E2 reads.
 """
 
 from __future__ import annotations
@@ -64,13 +65,18 @@ def token_matrix(
 
 @dataclass(frozen=True)
 class Normaliser:
-    """Per-feature mean and standard deviation of tokens, computed from training data."""
+    """Per-feature mean and standard deviation of tokens, computed from training data.
+
+    ``tokens`` names the token layout (``tokens.py``) the statistics are of, so a sampler handed
+    a checkpoint's normaliser derives the same features; None for statistics of no named layout.
+    """
 
     mean: np.ndarray  # [F] float32
     std: np.ndarray  # [F] float32, >= MIN_STD
+    tokens: str | None = None  # token layout kind ("paper", "invariant") or None
 
     @classmethod
-    def fit(cls, tokens: np.ndarray | torch.Tensor) -> Normaliser:
+    def fit(cls, tokens: np.ndarray | torch.Tensor, layout: str | None = None) -> Normaliser:
         """Statistics over the rows of ``tokens [n, F]`` (float64 accumulation for stability)."""
         data = torch.as_tensor(tokens).to(torch.float64)
         if data.ndim != 2 or data.shape[0] == 0:
@@ -78,12 +84,12 @@ class Normaliser:
         mean = data.mean(dim=0)
         std = data.std(dim=0, correction=0)
         std = torch.where(std < MIN_STD, torch.ones_like(std), std)
-        return cls(mean.float().numpy(), std.float().numpy())
+        return cls(mean.float().numpy(), std.float().numpy(), layout)
 
     @classmethod
-    def identity(cls, dim: int) -> Normaliser:
+    def identity(cls, dim: int, layout: str | None = None) -> Normaliser:
         """No-op statistics, for a fresh model before it has seen data."""
-        return cls(np.zeros(dim, np.float32), np.ones(dim, np.float32))
+        return cls(np.zeros(dim, np.float32), np.ones(dim, np.float32), layout)
 
 
 def normalise(tokens: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:

@@ -7,6 +7,9 @@ safety part {c_i, τ_i} and its mask, so cost events and their timing reach z di
 ``arch="mlp"`` replaces the transformer by an MLP over the flattened masked window, and
 ``residual=False`` drops E2.
 
+Callers hand ``encode`` raw transitions; the encoder derives its token features itself
+(``tokens.py``, ``config.tokens``), so the online loop, evaluation and users never build them.
+
 Windows may be partly padded (the first steps of an episode): ``mask[b, i]`` is True for a real
 transition. Padded tokens are zeroed, excluded from attention and pooling, and a window with no
 real transition at all encodes to a finite z.
@@ -21,13 +24,8 @@ import torch
 from torch import nn
 
 from costar_data.encoder.config import EncoderConfig
-from costar_data.encoder.features import (
-    SAFETY_COLUMNS,
-    Normaliser,
-    normalise,
-    token_dim,
-    token_matrix,
-)
+from costar_data.encoder.features import SAFETY_COLUMNS, Normaliser, normalise, token_matrix
+from costar_data.encoder.tokens import TokenLayout
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -85,12 +83,15 @@ class SafeTaskEncoder(nn.Module):
         config: architecture.
         obs_dim: observation size of the env the encoder is for.
         act_dim: action size.
-        normaliser: token statistics from the training store (identity when None).
+        normaliser: statistics of derived tokens from the training store (identity when None).
+        env: the env the encoder is for (inferred from ``obs_dim`` when None); the ``invariant``
+            token layout reads that env's observation indices.
 
-    ``forward`` takes *normalised* tokens (what the window sampler produces); ``encode`` takes raw
-    fields or raw tokens and normalises them itself. ``hash`` is the sha256 of the checkpoint the
-    model was loaded from (None for a model that was not loaded) and ``metadata`` that
-    checkpoint's metrics, store fingerprint, task ids and versions.
+    ``forward`` takes *derived, normalised* tokens (what the window sampler produces);
+    ``encode`` takes raw fields or raw tokens, derives the features and normalises them itself.
+    ``hash`` is the sha256 of the checkpoint the model was loaded from (None for a model that
+    was not loaded), ``labels`` the contrastive labels it was trained with (None when unknown)
+    and ``metadata`` that checkpoint's metrics, store fingerprint, task ids and versions.
     """
 
     def __init__(
@@ -99,6 +100,7 @@ class SafeTaskEncoder(nn.Module):
         obs_dim: int,
         act_dim: int,
         normaliser: Normaliser | None = None,
+        env: str | None = None,
     ) -> None:
         super().__init__()
         if obs_dim < 1 or act_dim < 1:
@@ -108,15 +110,22 @@ class SafeTaskEncoder(nn.Module):
         self.config = config
         self.obs_dim = obs_dim
         self.act_dim = act_dim
-        self.features = token_dim(obs_dim, act_dim)
+        self.layout = TokenLayout.build(config.tokens, env, obs_dim, act_dim)
+        self.env = self.layout.env
+        self.raw_features = self.layout.raw_dim
+        self.features = self.layout.dim
         self.hash: str | None = None
+        self.labels: str | None = None
         self.metadata: dict[str, object] = {}
-        stats = normaliser or Normaliser.identity(self.features)
+        stats = normaliser or Normaliser.identity(self.features, config.tokens)
         if stats.mean.shape != (self.features,) or stats.std.shape != (self.features,):
             raise ValueError(
                 f"normaliser: expected statistics of {self.features} features, "
                 f"got {stats.mean.shape[0]}"
             )
+        if stats.tokens is not None and stats.tokens != config.tokens:
+            raise ValueError(f"normaliser: statistics of {stats.tokens!r} tokens, the encoder "
+                             f"derives {config.tokens!r} tokens")
         self.register_buffer("feature_mean", torch.as_tensor(stats.mean, dtype=torch.float32))
         self.register_buffer("feature_std", torch.as_tensor(stats.std, dtype=torch.float32))
         trunk = _TransformerTrunk if config.arch == "transformer" else _MLPTrunk
@@ -128,8 +137,9 @@ class SafeTaskEncoder(nn.Module):
 
     @property
     def normaliser(self) -> Normaliser:
-        """The token statistics the encoder was trained with."""
-        return Normaliser(self.feature_mean.cpu().numpy(), self.feature_std.cpu().numpy())
+        """The token statistics the encoder was trained with (and the layout they are of)."""
+        return Normaliser(self.feature_mean.cpu().numpy(), self.feature_std.cpu().numpy(),
+                          self.config.tokens)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Normalised tokens ``[..., k, F]`` and mask ``[..., k]`` → z ``[..., z_dim]``."""
@@ -153,17 +163,17 @@ class SafeTaskEncoder(nn.Module):
         Args:
             windows: a dict of ``[B, L, ...]`` fields obs, action, reward, next_obs, cost,
                 threshold (numpy or torch), or raw tokens ``[B, L, F]`` in ``features.py``'s
-                column order. ``L <= k``; shorter windows are left-padded to k, as at the start
-                of an episode.
+                column order (never derived features: the encoder derives them). ``L <= k``;
+                shorter windows are left-padded to k, as at the start of an episode.
             mask: ``[B, L]`` bool, True for real transitions; all True when None.
         """
         device = self.feature_mean.device
         if isinstance(windows, torch.Tensor):
             tokens = windows.to(device=device, dtype=torch.float32)
-            if tokens.ndim != 3 or tokens.shape[-1] != self.features:
+            if tokens.ndim != 3 or tokens.shape[-1] != self.raw_features:
                 raise ValueError(
-                    f"windows: expected tokens [B, L, {self.features}] for obs_dim {self.obs_dim}, "
-                    f"act_dim {self.act_dim}, got {tuple(tokens.shape)}"
+                    f"windows: expected raw tokens [B, L, {self.raw_features}] for obs_dim "
+                    f"{self.obs_dim}, act_dim {self.act_dim}, got {tuple(tokens.shape)}"
                 )
         else:
             tokens = token_matrix(windows, self.obs_dim, self.act_dim).to(device)
@@ -180,6 +190,7 @@ class SafeTaskEncoder(nn.Module):
         mask = torch.as_tensor(mask, device=device).bool()
         if mask.shape != (batch, length):
             raise ValueError(f"mask: expected shape {(batch, length)}, got {tuple(mask.shape)}")
+        tokens = self.layout.derive(tokens)
         if length < k:
             tokens = nn.functional.pad(tokens, (0, 0, k - length, 0))
             mask = nn.functional.pad(mask, (k - length, 0))

@@ -81,8 +81,12 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _eval_row(result: EvalResult) -> dict[str, float]:
-    return {"heldout_accuracy": result.accuracy, "heldout_loss": result.loss,
-            "heldout_mi_bound": result.mi_bound}
+    row = {"heldout_accuracy": result.accuracy, "heldout_loss": result.loss,
+           "heldout_mi_bound": result.mi_bound}
+    if not math.isnan(result.label_accuracy):
+        row |= {"heldout_label_accuracy": result.label_accuracy,
+                "heldout_label_mi_bound": result.label_mi_bound}
+    return row
 
 
 def _final_metrics(final: EvalResult, config: PretrainConfig, sampler: WindowSampler, n: int,
@@ -98,6 +102,9 @@ def _final_metrics(final: EvalResult, config: PretrainConfig, sampler: WindowSam
         "ambiguous_windows": final.ambiguous,
         "heldout_accuracy_unambiguous": final.accuracy_unambiguous,
         "heldout_accuracy_compatible": final.accuracy_compatible,
+        "labels": config.labels, "n_labels": sampler.n_labels,
+        "heldout_label_accuracy": final.label_accuracy,
+        "heldout_label_mi_bound": final.label_mi_bound, "heldout_label_log_n": final.label_log_n,
         "pretrain_config": asdict(config),
     }
 
@@ -120,14 +127,18 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     started = time.perf_counter()
     store = open_store(config.store)
     tasks, sampler = store_sampler(store, model_config.window, config.heldout_fraction,
-                                   config.seed, device=device)
-    n = config.batch_tasks or sampler.n_tasks
-    if n > sampler.n_tasks:
+                                   config.seed, device=device, tokens=model_config.tokens,
+                                   labels=config.labels)
+    n = config.batch_tasks or sampler.n_labels
+    if n > sampler.n_labels:
         raise EncoderDataError(
-            f"batch_tasks = {n}: the store {config.store} has only {sampler.n_tasks} tasks"
+            f"batch_tasks = {n}: the store {config.store} has only {sampler.n_labels} "
+            f"{'tasks' if config.labels == 'task' else 'constraint labels'}"
         )
     torch.manual_seed(config.seed)
-    model = SafeTaskEncoder(model_config, sampler.obs_dim, sampler.act_dim, sampler.normaliser)
+    model = SafeTaskEncoder(model_config, sampler.obs_dim, sampler.act_dim, sampler.normaliser,
+                            env=tasks[0].env)
+    model.labels = config.labels
     model.to(device)
     replica = distributed.wrap(model, ranks, device)  # `model` itself in a single process
     draws = distributed.rank_generator(ranks, config.seed, device)
@@ -161,7 +172,7 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     checkpoint = out / CHECKPOINT_NAME
     digest = save_checkpoint(checkpoint, model, metrics=metrics,
                              store=store_fingerprint(config.store),
-                             tasks=[task.id for task in tasks])
+                             tasks=[task.id for task in tasks], labels=config.labels)
     metrics_csv, curves, projection = out / "metrics.csv", out / "curves.png", out / "z_pca.png"
     write_metrics(metrics_csv, history)
     plot_curves(curves, history, math.log(n), final)
@@ -169,13 +180,18 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     rest = ("" if math.isnan(final.accuracy_unambiguous)
             else f", {final.accuracy_unambiguous:.3f} on the rest")
     where = device.type + (f", {world} ranks" if world > 1 else "")
+    by_label = ("" if math.isnan(final.label_accuracy) else
+                f"; {sampler.n_labels} constraint labels: held-out accuracy "
+                f"{final.label_accuracy:.3f}, MI bound {final.label_mi_bound:.2f} of log N "
+                f"{final.label_log_n:.2f}")
     summary = (
         f"pretrained {model_config.arch}{'' if model_config.residual else ' (no residual)'} on "
-        f"{sampler.n_tasks} {tasks[0].env} tasks, {config.steps} steps in {elapsed:.0f} s "
-        f"({where}): held-out accuracy {final.accuracy:.3f} (chance {final.chance:.3f}; "
+        f"{sampler.n_tasks} {tasks[0].env} tasks ({model_config.tokens} tokens, {config.labels} "
+        f"labels), {config.steps} steps in {elapsed:.0f} s ({where}): held-out task accuracy "
+        f"{final.accuracy:.3f} (chance {final.chance:.3f}; "
         f"{final.ambiguous}/{final.windows} windows ambiguous{rest}), MI bound "
-        f"{final.mi_bound:.2f} of log N {final.log_n:.2f}; wrote {checkpoint} (sha256 "
-        f"{digest[:12]})"
+        f"{final.mi_bound:.2f} of log N {final.log_n:.2f}{by_label}; wrote {checkpoint} "
+        f"(sha256 {digest[:12]})"
     )
     return PretrainResult(checkpoint, digest, metrics_csv, (curves, projection), final, metrics,
                           summary)

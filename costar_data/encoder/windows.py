@@ -1,12 +1,22 @@
 """Context windows for contrastive training, sampled from per-task arrays held in memory.
 
 Each task's transitions (``Store.load`` output: obs, action, …, plus ``episode`` and ``t``) are
-turned into normalised tokens once and concatenated into one contiguous ``[T, F]`` tensor. A
-window is then just the k rows ending at a sampled row: one vectorised gather per batch, no
-per-window Python. Windows end anywhere in an episode, so they straddle the mid-episode cost
-switch as often as the data does; a window ending before step k − 1 is left-padded and masked,
-exactly as the online loop sees the start of an episode. Episodes, not steps, are split between
-training and held-out windows, so held-out windows never overlap training ones.
+turned into derived, normalised tokens once (the encoder's ``TokenLayout``, so training sees the
+features ``encode`` derives) and concatenated into one contiguous ``[T, F]`` tensor. A window is
+then just the k rows ending at a sampled row: one vectorised gather per batch, no per-window
+Python. A window ending before step k − 1 is left-padded and masked, exactly as the online loop
+sees the start of an episode. Episodes, not steps, are split between training and held-out
+windows, so held-out windows never overlap training ones.
+
+Contrastive labels (``labels``):
+
+* ``constraint`` (default): a window's label is the constraint active over it,
+  ``TaskSpec.constraint_at(t)`` — env, layout or velocity limit, and τ — so ``A`` and ``A>B@500``
+  before step 500 share a label instead of being each other's negatives. Windows that straddle a
+  switch have no label and are never drawn for pairs; the positive of an anchor comes from a
+  *different episode* of its label, so an encoder cannot pass by fingerprinting an episode.
+* ``task``: the COSTAR paper's: the label is the task id, any window (also across the switch),
+  the positive from any episode of the task.
 """
 
 from __future__ import annotations
@@ -19,8 +29,11 @@ import torch
 
 from costar_data.encoder.errors import EncoderDataError
 from costar_data.encoder.features import TOKEN_FIELDS, Normaliser, normalise, token_matrix
+from costar_data.encoder.tokens import DEFAULT_TOKENS, TokenLayout
+from costar_data.tasks import TaskSpec
 
 SPLITS = ("train", "heldout")
+LABELS = ("task", "constraint")
 REQUIRED_FIELDS = (*TOKEN_FIELDS, "episode", "t")
 
 
@@ -31,13 +44,15 @@ class WindowBatch:
     tokens: torch.Tensor  # [..., k, F] normalised tokens, zero where padded
     mask: torch.Tensor  # [..., k] bool, True for a real transition
     task: torch.Tensor  # [...] int64 index into WindowSampler.task_ids
+    label: torch.Tensor  # [...] int64 index into WindowSampler.label_ids (-1: straddles a switch)
+    episode: torch.Tensor  # [...] int64 key of the window's episode (row of its first step)
     t_first: torch.Tensor  # [...] int64 episode step of the first real transition
     t_last: torch.Tensor  # [...] int64 episode step of the last transition
 
 
 @dataclass(frozen=True)
 class PairBatch:
-    """``groups`` InfoNCE problems: anchor[g, i] and positive[g, i] share task i of group g."""
+    """``groups`` InfoNCE problems: anchor[g, i] and positive[g, i] share label i of group g."""
 
     anchor: WindowBatch  # fields [G, N, ...]
     positive: WindowBatch  # fields [G, N, ...]
@@ -45,12 +60,15 @@ class PairBatch:
 
 @dataclass(frozen=True)
 class _Pool:
-    """Rows a window of one split may end at, grouped by task."""
+    """Rows a window of one split may end at, grouped by key (task or label), then by episode."""
 
-    ends: torch.Tensor  # [R] int64 global row indices, task by task
-    offset: torch.Tensor  # [n_tasks] int64 first position of each task in ``ends``
-    count: torch.Tensor  # [n_tasks] int64 rows per task
-    episodes: int  # episodes in this split, all tasks together
+    ends: torch.Tensor  # [R] int64 global row indices, key by key, episode by episode
+    offset: torch.Tensor  # [n_keys] int64 first position of each key in ``ends``
+    count: torch.Tensor  # [n_keys] int64 rows per key
+    run_first: torch.Tensor  # [R] int64 position in ``ends`` of the first row of its episode
+    run_length: torch.Tensor  # [R] int64 rows of its episode under the same key
+    key_episodes: torch.Tensor  # [n_keys] int64 episodes per key
+    episodes: int  # episodes in this split, all keys together
 
 
 @dataclass(frozen=True)
@@ -60,6 +78,7 @@ class _Rows:
     start: np.ndarray  # int64 row of the row's episode start (one distinct value per episode)
     t: np.ndarray  # int64 step within the episode
     task: np.ndarray  # int64 index into task_ids
+    label: np.ndarray  # int64 index into label_ids, -1 where the window ending here straddles
     held: np.ndarray  # bool, row of a held-out episode
 
 
@@ -117,8 +136,12 @@ class WindowSampler:
             (finetuning on everything).
         seed: seeds the episode split and the default generator of the draws.
         normaliser: token statistics to apply; fitted on the training rows when None (a
-            finetuning run passes the checkpoint's, so z keeps its meaning).
+            finetuning run passes the checkpoint's, so z keeps its meaning, and its token
+            layout).
         device: where the tokens live and windows are gathered.
+        tokens: token layout kind (``tokens.py``); None takes the normaliser's, else
+            ``invariant``.
+        labels: ``constraint`` or ``task`` (module docstring).
     """
 
     def __init__(
@@ -130,13 +153,24 @@ class WindowSampler:
         seed: int = 0,
         normaliser: Normaliser | None = None,
         device: str | torch.device = "cpu",
+        tokens: str | None = None,
+        labels: str = "constraint",
     ) -> None:
         if len(task_ids) != len(arrays) or len(task_ids) < 1:
             raise EncoderDataError(f"windows: expected one array dict per task, got "
                                    f"{len(arrays)} for {len(task_ids)} tasks")
         if window < 1:
             raise EncoderDataError(f"windows: window = {window}, expected >= 1")
+        if labels not in LABELS:
+            raise EncoderDataError(f"labels = {labels!r}: expected one of {', '.join(LABELS)}")
+        bound = normaliser.tokens if normaliser is not None else None
+        if tokens is not None and bound is not None and tokens != bound:
+            raise EncoderDataError(f"tokens = {tokens!r}, but the normaliser holds statistics "
+                                   f"of {bound!r} tokens")
         self.task_ids = list(task_ids)
+        self.specs = [TaskSpec.from_id(task_id) for task_id in self.task_ids]
+        self.labels = labels
+        self.label_ids: list[str] = []  # what WindowBatch.label indexes
         self.window = window
         self.device = torch.device(device)
         self._heldout_fraction, self._seed = heldout_fraction, seed
@@ -146,40 +180,70 @@ class WindowSampler:
             raise EncoderDataError(f"task {task_ids[0]}: expected obs [n, obs_dim] and action "
                                    f"[n, act_dim], got {first.shape} and {action.shape}")
         self.obs_dim, self.act_dim = int(first.shape[1]), int(action.shape[1])
+        envs = sorted({spec.env for spec in self.specs})
+        if len(envs) > 1:
+            raise EncoderDataError(f"windows: tasks of several envs ({', '.join(envs)}); an "
+                                   f"encoder is per env")
+        try:
+            self.layout = TokenLayout.build(tokens or bound or DEFAULT_TOKENS, envs[0],
+                                            self.obs_dim, self.act_dim)
+        except ValueError as error:
+            raise EncoderDataError(str(error)) from None
 
-        tokens, rows = self._prepare(range(len(self.task_ids)), arrays, offset=0)
-        self.normaliser = normaliser or Normaliser.fit(tokens[torch.from_numpy(~rows.held)])
+        tokens_, rows = self._prepare(range(len(self.task_ids)), arrays, offset=0)
+        self.normaliser = normaliser or Normaliser.fit(tokens_[torch.from_numpy(~rows.held)],
+                                                       self.layout.kind)
         mean = torch.as_tensor(self.normaliser.mean)
-        if mean.shape != (tokens.shape[1],):
+        if mean.shape != (tokens_.shape[1],):
             raise EncoderDataError(f"normaliser: statistics of {mean.shape[0]} features, the "
-                                   f"data has {tokens.shape[1]}")
+                                   f"data has {tokens_.shape[1]}")
         self._rows = rows
         self._size = len(rows.t)
-        self._buffer = self._normalise(tokens).contiguous().to(self.device)
+        self._buffer = self._normalise(tokens_).contiguous().to(self.device)
         self._arange = torch.arange(window, device=self.device)
         self._index()
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
+    def _label_index(self, label_id: str) -> int:
+        if label_id not in self.label_ids:
+            self.label_ids.append(label_id)
+        return self.label_ids.index(label_id)
+
+    def _row_labels(self, index: int, t: np.ndarray) -> np.ndarray:
+        """Label of the window ending at each row (by its step ``t``), -1 where it straddles."""
+        if self.labels == "task":
+            return np.full(len(t), self._label_index(self.task_ids[index]), np.int64)
+        spec = self.specs[index]
+        horizon = int(t.max(initial=0)) + 1
+        per_step = np.array([self._label_index(spec.constraint_at(step).id)
+                             for step in range(horizon)], dtype=np.int64)
+        first = np.maximum(t - (self.window - 1), 0)
+        return np.where(per_step[first] == per_step[t], per_step[t], -1)
+
     def _prepare(self, task_indices: Iterable[int], arrays: Sequence[Mapping[str, np.ndarray]],
                  offset: int) -> tuple[torch.Tensor, _Rows]:
-        """Raw tokens and row bookkeeping of some tasks' transitions, numbered from ``offset``."""
-        tokens, starts, steps, tasks, held = [], [], [], [], []
+        """Derived tokens and row bookkeeping of some tasks' transitions, numbered from
+        ``offset``."""
+        tokens, starts, steps, tasks, labels, held = [], [], [], [], [], []
         for index, raw in zip(task_indices, arrays, strict=True):
             task_id = self.task_ids[index]
             data = _sorted_task(raw, task_id)
             try:
-                tokens.append(token_matrix(data, self.obs_dim, self.act_dim, f"task {task_id}"))
+                matrix = token_matrix(data, self.obs_dim, self.act_dim, f"task {task_id}")
             except ValueError as error:
                 raise EncoderDataError(str(error)) from None
+            tokens.append(self.layout.derive(matrix))
             starts.append(_episode_starts(data["episode"], data["t"], task_id) + offset)
             steps.append(data["t"])
             tasks.append(np.full(len(data["t"]), index, dtype=np.int64))
+            labels.append(self._row_labels(index, data["t"]))
             out = _heldout_episodes(data["episode"], self._heldout_fraction, self._seed, index,
                                     task_id)
             held.append(np.isin(data["episode"], out))
             offset += len(data["t"])
         return torch.cat(tokens), _Rows(np.concatenate(starts), np.concatenate(steps),
-                                        np.concatenate(tasks), np.concatenate(held))
+                                        np.concatenate(tasks), np.concatenate(labels),
+                                        np.concatenate(held))
 
     def _normalise(self, tokens: torch.Tensor) -> torch.Tensor:
         return normalise(tokens, torch.as_tensor(self.normaliser.mean),
@@ -192,8 +256,14 @@ class WindowSampler:
         self._start = torch.from_numpy(rows.start).to(self.device)
         self._t = torch.from_numpy(rows.t).to(self.device)
         self._row_task = torch.from_numpy(rows.task).to(self.device)
-        self._pools = {
-            split: self._pool(mask, rows.task, rows.start)
+        self._row_label = torch.from_numpy(rows.label).to(self.device)
+        self._pools = {  # by task, every row: task-major windows for evaluation
+            split: self._pool(mask, rows.task, len(self.task_ids), rows.start)
+            for split, mask in (("train", ~rows.held), ("heldout", rows.held))
+        }
+        self._label_pools = {  # by label, rows whose window has one: what pairs are drawn from
+            split: self._pool(mask & (rows.label >= 0), rows.label, len(self.label_ids),
+                              rows.start)
             for split, mask in (("train", ~rows.held), ("heldout", rows.held))
         }
 
@@ -204,7 +274,12 @@ class WindowSampler:
         indices = []
         for task_id in task_ids:
             if task_id not in self.task_ids:
+                spec = TaskSpec.from_id(task_id)
+                if spec.env != self.specs[0].env:
+                    raise EncoderDataError(f"task {task_id}: the sampler holds "
+                                           f"{self.specs[0].env} tasks; an encoder is per env")
                 self.task_ids.append(task_id)
+                self.specs.append(spec)
             indices.append(self.task_ids.index(task_id))
         if not indices:
             return
@@ -222,22 +297,39 @@ class WindowSampler:
                               for f in fields(_Rows)})
         self._index()
 
-    def _pool(self, rows: np.ndarray, row_task: np.ndarray, episode_key: np.ndarray) -> _Pool:
+    def _pool(self, rows: np.ndarray, row_key: np.ndarray, n_keys: int,
+              episode_key: np.ndarray) -> _Pool:
         ends = np.flatnonzero(rows)
-        # grouped by task (rows are task-major per added batch, so this sort merges few runs)
-        ends = ends[np.argsort(row_task[ends], kind="stable")]
-        count = np.bincount(row_task[ends], minlength=len(self.task_ids))
-        offset = np.concatenate([[0], np.cumsum(count)[:-1]])
+        # grouped by key, then by episode (rows of one episode are consecutive, so a stable
+        # sort by (key, episode start) keeps each episode's rows in step order)
+        ends = ends[np.lexsort((episode_key[ends], row_key[ends]))]
+        key, episode = row_key[ends], episode_key[ends]
+        count = np.bincount(key, minlength=n_keys)
+        offset = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        new_run = np.r_[True, (key[1:] != key[:-1]) | (episode[1:] != episode[:-1])][:len(ends)]
+        run_first = np.maximum.accumulate(np.where(new_run, np.arange(len(ends)), 0))
+        run_id = np.cumsum(new_run) - 1
+        run_length = np.bincount(run_id)[run_id] if len(ends) else run_id
+        key_episodes = np.bincount(key[new_run], minlength=n_keys)
         return _Pool(
             ends=torch.from_numpy(ends).to(self.device),
             offset=torch.from_numpy(offset).to(self.device),
             count=torch.from_numpy(count).to(self.device),
-            episodes=len(np.unique(episode_key[ends])),
+            run_first=torch.from_numpy(run_first.astype(np.int64)).to(self.device),
+            run_length=torch.from_numpy(run_length.astype(np.int64)).to(self.device),
+            key_episodes=torch.from_numpy(key_episodes.astype(np.int64)).to(self.device),
+            episodes=len(np.unique(episode)),
         )
 
     @property
     def n_tasks(self) -> int:
         return len(self.task_ids)
+
+    @property
+    def n_labels(self) -> int:
+        """Distinct contrastive labels (tasks, or constraints): the most an InfoNCE problem
+        can hold."""
+        return len(self.label_ids)
 
     def steps(self, split: str) -> int:
         """Transitions in ``split`` ('train' or 'heldout')."""
@@ -247,22 +339,26 @@ class WindowSampler:
         """Episodes in ``split``."""
         return self._pool_of(split).episodes
 
-    def _pool_of(self, split: str) -> _Pool:
+    def _pool_of(self, split: str, by_label: bool = False) -> _Pool:
         if split not in self._pools:
             raise ValueError(f"split {split!r}: expected one of {', '.join(SPLITS)}")
-        return self._pools[split]
+        return (self._label_pools if by_label else self._pools)[split]
+
+    def _draw_positions(self, pool: _Pool, key: torch.Tensor, generator: torch.Generator,
+                        names: Sequence[str], split: str) -> torch.Tensor:
+        count = pool.count[key]
+        if bool((count == 0).any()):
+            empty = names[int(key[count == 0][0])]
+            raise EncoderDataError(f"{empty}: no {split} transitions to draw windows from")
+        u = torch.rand(key.shape, generator=generator, device=self.device)
+        return pool.offset[key] + torch.minimum((u * count).long(), count - 1)
 
     def _draw_ends(
         self, split: str, task: torch.Tensor, generator: torch.Generator
     ) -> torch.Tensor:
         pool = self._pool_of(split)
-        count = pool.count[task]
-        if bool((count == 0).any()):
-            empty = self.task_ids[int(task[count == 0][0])]
-            raise EncoderDataError(f"task {empty}: no {split} transitions to draw windows from")
-        u = torch.rand(task.shape, generator=generator, device=self.device)
-        position = torch.minimum((u * count).long(), count - 1)
-        return pool.ends[pool.offset[task] + position]
+        return pool.ends[self._draw_positions(pool, task, generator,
+                                              [f"task {t}" for t in self.task_ids], split)]
 
     def _gather(self, ends: torch.Tensor) -> WindowBatch:
         rows = ends.unsqueeze(-1) - (self.window - 1) + self._arange
@@ -270,22 +366,47 @@ class WindowSampler:
         mask = rows >= start.unsqueeze(-1)
         tokens = self._tokens[rows.clamp(min=0)] * mask.unsqueeze(-1)
         first = torch.maximum(rows[..., 0], start)
-        return WindowBatch(tokens, mask, self._row_task[ends], self._t[first], self._t[ends])
+        return WindowBatch(tokens, mask, self._row_task[ends], self._row_label[ends], start,
+                           self._t[first], self._t[ends])
+
+    def label_episodes(self, split: str) -> np.ndarray:
+        """``[n_labels]`` episodes of ``split`` that hold windows of each label."""
+        return self._pool_of(split, by_label=True).key_episodes.cpu().numpy()
 
     def sample_pairs(
         self, groups: int, n_tasks: int, generator: torch.Generator | None = None,
-        split: str = "train",
+        split: str = "train", distinct_episodes: bool | None = None,
     ) -> PairBatch:
-        """``groups`` InfoNCE problems, each over ``n_tasks`` distinct tasks × 2 windows."""
-        if not 2 <= n_tasks <= self.n_tasks:
+        """``groups`` InfoNCE problems, each over ``n_tasks`` distinct labels × 2 windows.
+
+        ``distinct_episodes`` (default: True under ``labels="constraint"``) draws the positive
+        from another episode than its anchor (uniformly from the label's rows outside the
+        anchor's episode).
+        """
+        if not 2 <= n_tasks <= self.n_labels:
             raise EncoderDataError(
-                f"batch_tasks = {n_tasks}: expected 2..{self.n_tasks} (tasks in the data)"
+                f"batch_tasks = {n_tasks}: expected 2..{self.n_labels} (labels in the data)"
             )
         gen = generator or self.generator
-        scores = torch.rand(groups, self.n_tasks, generator=gen, device=self.device)
-        task = scores.argsort(dim=-1)[:, :n_tasks]
-        return PairBatch(self._gather(self._draw_ends(split, task, gen)),
-                         self._gather(self._draw_ends(split, task, gen)))
+        pool = self._pool_of(split, by_label=True)
+        names = [f"label {label}" for label in self.label_ids]
+        scores = torch.rand(groups, self.n_labels, generator=gen, device=self.device)
+        label = scores.argsort(dim=-1)[:, :n_tasks]
+        anchor = self._draw_positions(pool, label, gen, names, split)
+        if not (self.labels == "constraint" if distinct_episodes is None else distinct_episodes):
+            positive = self._draw_positions(pool, label, gen, names, split)
+        else:
+            single = pool.key_episodes[label] < 2
+            if bool(single.any()):
+                lonely = self.label_ids[int(label[single][0])]
+                raise EncoderDataError(f"label {lonely}: {split} windows of one episode only; "
+                                       f"positives come from two episodes (collect more)")
+            first, length = pool.run_first[anchor], pool.run_length[anchor]
+            others = pool.count[label] - length
+            u = torch.rand(label.shape, generator=gen, device=self.device)
+            skip = pool.offset[label] + torch.minimum((u * others).long(), others - 1)
+            positive = torch.where(skip >= first, skip + length, skip)
+        return PairBatch(self._gather(pool.ends[anchor]), self._gather(pool.ends[positive]))
 
     def sample_windows(
         self, split: str, per_task: int, generator: torch.Generator | None = None
@@ -293,3 +414,13 @@ class WindowSampler:
         """``per_task`` windows of every task, task-major: fields ``[n_tasks * per_task, ...]``."""
         task = torch.arange(self.n_tasks, device=self.device).repeat_interleave(per_task)
         return self._gather(self._draw_ends(split, task, generator or self.generator))
+
+    def sample_label_windows(
+        self, split: str, per_label: int, generator: torch.Generator | None = None
+    ) -> WindowBatch:
+        """``per_label`` windows of every label (only windows that have one), label-major."""
+        pool = self._pool_of(split, by_label=True)
+        label = torch.arange(self.n_labels, device=self.device).repeat_interleave(per_label)
+        names = [f"label {label}" for label in self.label_ids]
+        positions = self._draw_positions(pool, label, generator or self.generator, names, split)
+        return self._gather(pool.ends[positions])

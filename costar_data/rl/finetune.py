@@ -50,7 +50,8 @@ class EncoderFinetuner:
             tasks, arrays = load_tasks(self.store, segments=new)
             self._sampler = WindowSampler([t.id for t in tasks], arrays,
                                           self.encoder.config.window, 0.0, self.seed,
-                                          self.encoder.normaliser)
+                                          self.encoder.normaliser,
+                                          labels=self.encoder.labels or "task")
         elif new:
             tasks, arrays = load_tasks(self.store, min_tasks=0, segments=new)
             self._sampler.extend([t.id for t in tasks], arrays)
@@ -64,7 +65,7 @@ class EncoderFinetuner:
         totals = {"loss": 0.0, "mi_bound": 0.0, "accuracy": 0.0}
         for _ in range(self.steps):
             stats = contrastive_step(self.encoder, self.optimizer,
-                                     sampler.sample_pairs(self.groups, sampler.n_tasks))
+                                     sampler.sample_pairs(self.groups, sampler.n_labels))
             totals["loss"] += stats.loss
             totals["mi_bound"] += stats.mi_bound
             totals["accuracy"] += stats.accuracy

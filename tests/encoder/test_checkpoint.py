@@ -1,3 +1,4 @@
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -9,7 +10,8 @@ from costar_data.encoder import EncoderCheckpointError, EncoderConfig, SafeTaskE
 from costar_data.encoder.checkpoint import _content_digest, save_checkpoint
 from costar_data.encoder.features import Normaliser, token_dim
 
-CONFIG = EncoderConfig(window=8, width=16, heads=2, ff_width=32, residual_hidden=16, z_dim=4)
+CONFIG = EncoderConfig(window=8, width=16, heads=2, ff_width=32, residual_hidden=16, z_dim=4,
+                       tokens="paper")  # obs 5 is no env's: the raw token
 
 
 @pytest.fixture
@@ -81,7 +83,7 @@ def test_foreign_and_inconsistent_checkpoints_fail_clearly(tmp_path: Path, saved
     path, _ = saved
     foreign = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, foreign)
-    with pytest.raises(EncoderCheckpointError, match="not a costar-encoder/1 checkpoint"):
+    with pytest.raises(EncoderCheckpointError, match="not a costar-encoder/2 checkpoint"):
         load(foreign)
     payload = torch.load(path, weights_only=True)
     payload["metrics"]["heldout_accuracy"] = 1.0  # edited without re-sealing
@@ -97,3 +99,50 @@ def test_foreign_and_inconsistent_checkpoints_fail_clearly(tmp_path: Path, saved
             load(foreign)
     with pytest.raises(EncoderCheckpointError, match="no such encoder checkpoint"):
         load(tmp_path / "missing.pt")
+
+
+def _legacy_checkpoint(path: Path, model: SafeTaskEncoder) -> None:
+    """What save_checkpoint wrote before token layouts were recorded (costar-encoder/1)."""
+    config = {k: v for k, v in dataclasses.asdict(model.config).items() if k != "tokens"}
+    payload = {"format": "costar-encoder/1", "config": config, "obs_dim": model.obs_dim,
+               "act_dim": model.act_dim,
+               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+               "metrics": {}, "store": {}, "tasks": [], "versions": {"torch": "2.x"}}
+    payload["content_sha256"] = _content_digest(payload)
+    torch.save(payload, path)
+
+
+def test_a_checkpoint_of_the_old_token_layout_fails_in_one_line(tmp_path: Path) -> None:
+    # A PointGoal encoder of the old format: raw tokens, 93 columns, exactly as wide as the
+    # invariant layout's, so reading it with the new features would run and mean nothing.
+    torch.manual_seed(0)
+    old = SafeTaskEncoder(dataclasses.replace(CONFIG, tokens="paper"), 44, 2).eval()
+    path = tmp_path / "old.pt"
+    _legacy_checkpoint(path, old)
+    with pytest.raises(EncoderCheckpointError) as caught:
+        load(path, expect_obs_dim=44)
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{path}: costar-encoder/1 checkpoint "
+                                                      "records no token layout")
+    assert "paper" in message and "legacy=True" in message
+    compat = load(path, legacy=True)  # the explicit compatibility path: the paper's tokens
+    assert compat.config.tokens == "paper" and compat.labels == "task"
+    raw = torch.randn(2, 8, 93)
+    assert torch.equal(compat.encode(raw), old.encode(raw))
+
+
+def test_a_recorded_layout_that_differs_fails_in_one_line(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = SafeTaskEncoder(dataclasses.replace(CONFIG, tokens="invariant"), 44, 2)
+    path = tmp_path / "encoder.pt"
+    save_checkpoint(path, model, labels="constraint")
+    loaded = load(path)
+    assert (loaded.env, loaded.config.tokens, loaded.labels) == ("PointGoal", "invariant",
+                                                                 "constraint")
+    payload = torch.load(path, weights_only=True)
+    payload["token_layout"]["kind"] = "paper"  # e.g. written by a version with other features
+    payload["content_sha256"] = _content_digest(payload)
+    torch.save(payload, path)
+    with pytest.raises(EncoderCheckpointError, match=r"token layout differs from what this "
+                       r"version derives \(kind 'paper' vs 'invariant'\); retrain$"):
+        load(path)

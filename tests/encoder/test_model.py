@@ -13,7 +13,7 @@ ARCHS = [("transformer", True), ("transformer", False), ("mlp", True), ("mlp", F
 def _model(arch: str, residual: bool, seed: int = 0) -> SafeTaskEncoder:
     torch.manual_seed(seed)
     config = EncoderConfig(window=K, arch=arch, residual=residual, width=32, ff_width=64,
-                           mlp_hidden=64, residual_hidden=32, z_dim=8)
+                           mlp_hidden=64, residual_hidden=32, z_dim=8, tokens="paper")
     features = token_dim(OBS_DIM, ACT_DIM)
     stats = Normaliser(np.linspace(-1, 1, features).astype(np.float32),
                        np.linspace(0.5, 2, features).astype(np.float32))
@@ -97,7 +97,7 @@ def test_encode_normalises_raw_fields_and_tokens_alike() -> None:
 def test_encode_is_deterministic_in_train_mode_and_keeps_the_mode() -> None:
     torch.manual_seed(0)
     config = EncoderConfig(window=K, width=32, ff_width=64, residual_hidden=32, z_dim=8,
-                           dropout=0.5)
+                           dropout=0.5, tokens="paper")
     model = SafeTaskEncoder(config, OBS_DIM, ACT_DIM).train()
     windows = _windows(4)
     assert torch.equal(model.encode(windows), model.encode(windows))

@@ -18,9 +18,10 @@ def test_steps_lower_the_loss_and_identify_heldout_tasks(
         a["threshold"][:] = 25.0
         column, sign = 1 + index // 2, (1, -1)[index % 2]
         a["cost"] = (sign * a["obs"][:, column] > 0.5).astype(np.float32)
-    sampler = WindowSampler([t.id for t in train_tasks], arrays, 16, 0.25, seed=0)
+    sampler = WindowSampler([t.id for t in train_tasks], arrays, 16, 0.25, seed=0, tokens="paper")
     torch.manual_seed(0)
-    config = EncoderConfig(window=16, width=32, ff_width=64, residual_hidden=32, z_dim=8)
+    config = EncoderConfig(window=16, width=32, ff_width=64, residual_hidden=32, z_dim=8,
+                           tokens="paper")
     model = SafeTaskEncoder(config, sampler.obs_dim, sampler.act_dim, sampler.normaliser)
     optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3)
     eval_set = EvalSet.draw(sampler, train_tasks, prototypes=16, queries=16, seed=0)

@@ -13,6 +13,7 @@ STEPS = 200  # per synthetic episode
 
 def _sampler(tasks: list[TaskSpec], arrays: list[dict], **kwargs: object) -> WindowSampler:
     kwargs.setdefault("normaliser", Normaliser.identity(token_dim(6, 2)))
+    kwargs.setdefault("tokens", "paper")  # synthetic obs of 6: no env's layout, the raw token
     return WindowSampler([t.id for t in tasks], arrays, K, **kwargs)
 
 
@@ -149,3 +150,53 @@ def test_extend_matches_building_from_all_rows(train_tasks: list[TaskSpec], make
     assert _all_windows(grown) == _all_windows(whole)
     pairs = grown.sample_pairs(8, 4)  # every problem spans old and new tasks
     assert set(pairs.anchor.task.flatten().tolist()) == set(range(4))
+
+
+def _multi_sampler(multi_store, labels: str, k: int = 32) -> tuple[list, WindowSampler]:
+    from costar_data.encoder.data import load_tasks, open_store
+
+    tasks, arrays = load_tasks(open_store(multi_store))
+    return tasks, WindowSampler([t.id for t in tasks], arrays, k, 0.25, seed=0, labels=labels)
+
+
+def test_constraint_labels_skip_straddling_windows_and_pair_across_episodes(multi_store) -> None:
+    # Real store: 8 multi-suite tasks (A, B, A>B@500, B>A@500 × τ 20, 25), 2 episodes each, so
+    # every label's training windows come from several episodes of several tasks.
+    tasks, sampler = _multi_sampler(multi_store, "constraint")
+    assert sorted(sampler.label_ids) == sorted(
+        f"PointGoal:{layout}:tau={tau}" for layout in "AB" for tau in (20, 25))
+    pairs = sampler.sample_pairs(200, 4)
+    for batch in (pairs.anchor, pairs.positive):
+        task, label = batch.task.numpy(), batch.label.numpy()
+        t_first, t_last = batch.t_first.numpy(), batch.t_last.numpy()
+        for i in np.ndindex(task.shape):
+            spec = tasks[task[i]]
+            active = spec.constraint_at(int(t_last[i])).id
+            assert sampler.label_ids[label[i]] == active  # the constraint at the window's end
+            assert spec.constraint_at(int(t_first[i])).id == active  # and over all of it
+    assert torch.equal(pairs.anchor.label, pairs.positive.label)
+    assert not (pairs.anchor.episode == pairs.positive.episode).any()  # never the same episode
+    # A label's windows come from every task whose cost function it is at some time: A and
+    # A>B@500 before step 500 are positives of each other, not negatives.
+    crossed = pairs.anchor.task != pairs.positive.task
+    assert crossed.float().mean() > 0.3
+
+
+def test_task_labels_keep_the_papers_pairs(multi_store) -> None:
+    tasks, sampler = _multi_sampler(multi_store, "task")
+    assert sampler.label_ids == [t.id for t in tasks]
+    pairs = sampler.sample_pairs(400, 8)
+    assert torch.equal(pairs.anchor.task, pairs.positive.task)
+    straddles = (pairs.anchor.t_first < 500) & (pairs.anchor.t_last >= 500)
+    assert straddles.any()  # the paper's labels draw windows across the switch
+    assert (pairs.anchor.episode == pairs.positive.episode).any()  # and same-episode positives
+
+
+def test_constraint_labels_need_two_episodes_per_label(train_tasks: list[TaskSpec],
+                                                       make_arrays) -> None:
+    arrays = make_arrays(train_tasks, episodes=2)  # one training episode per task (and label)
+    sampler = _sampler(train_tasks, arrays, labels="constraint")
+    with pytest.raises(EncoderDataError, match="train windows of one episode only"):
+        sampler.sample_pairs(2, 4)
+    paper = _sampler(train_tasks, arrays, labels="task")
+    assert paper.sample_pairs(2, 4).anchor.tokens.shape[:2] == (2, 4)

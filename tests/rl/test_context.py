@@ -95,7 +95,7 @@ def test_threshold_context_follows_the_task():
 def real_encoder() -> SafeTaskEncoder:
     torch.manual_seed(0)
     cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
-                        residual_hidden=8)
+                        residual_hidden=8, tokens="paper")  # obs of 3: no env's, the raw token
     return SafeTaskEncoder(cfg, OBS, ACT).eval()
 
 
@@ -147,3 +147,32 @@ def test_mha_fastpath_setting_gives_the_same_z(real_encoder):
         fused.observe(**step)
         torch.testing.assert_close(plain.value(), fused.value(), rtol=1e-4, atol=1e-5)
     assert torch.backends.mha.get_fastpath_enabled() == previous  # restored after each call
+
+
+@pytest.mark.parametrize("env", ["PointGoal", "SwimmerVelocity"])
+def test_online_context_keeps_raw_tokens_and_the_encoder_derives_features(env):
+    # WindowContext stores raw tokens; an invariant-token encoder derives its features inside
+    # encode(), so the online z equals the encoder's z of the explicit raw window, and differs
+    # from a paper-token encoder's with the same weights.
+    obs_dim, act_dim = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}[env]
+    cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
+                        residual_hidden=8)
+    torch.manual_seed(0)
+    encoder = SafeTaskEncoder(cfg, obs_dim, act_dim, env=env).eval()
+    ctx = WindowContext(2, encoder)
+    ctx.begin(np.full(2, 25.0))
+    assert ctx.tokens.shape[-1] == token_dim(obs_dim, act_dim)
+    rng = np.random.default_rng(4)
+    steps = []
+    for _ in range(10):
+        step = {"obs": rng.normal(size=(2, obs_dim)), "action": rng.normal(size=(2, act_dim)),
+                "reward": rng.normal(size=2), "next_obs": rng.normal(size=(2, obs_dim)),
+                "cost": (rng.random(2) < 0.5).astype(np.float64), "threshold": np.full(2, 25.0)}
+        steps.append(step)
+        ctx.observe(**step)
+    window = {key: np.stack([s[key] for s in steps[-8:]], axis=1) for key in steps[0]}
+    torch.testing.assert_close(ctx.value(), encoder.encode(window), rtol=1e-4, atol=1e-5)
+    raw = torch.as_tensor(ctx.tokens)
+    derived = encoder.layout.derive(raw)
+    assert derived.shape[-1] == encoder.features
+    assert not (derived.shape == raw.shape and torch.equal(derived, raw))  # features were derived

@@ -1,0 +1,171 @@
+"""Token layouts: the features the encoder derives from raw transitions, inside the encoder.
+
+Every caller hands the encoder *raw* tokens, concat(s, a, r, s', c, τ) in ``features.py``'s
+column order (``TOKEN_FIELDS``): the online loop's ``WindowContext``, ``costar-eval``, the window
+sampler and users alike. A :class:`TokenLayout` turns them into the token the transformer reads;
+the encoder and the sampler call the same ``derive``, so training and inference never differ.
+
+Layouts (``EncoderConfig.tokens``):
+
+* ``paper`` — the COSTAR paper's token, the raw concatenation itself.
+* ``invariant`` (default) — makes the active constraint visible to a per-token embedding:
+
+  - Goal envs: the 16 hazard-lidar bins of s and s' are de-rotated to the world frame with the
+    heading the magnetometer gives (body-frame field of the world field (0, -0.5, 0):
+    ``yaw = atan2(-m_x, -m_y)``), by linear interpolation between neighbouring bins. The raw bins
+    rotate with the robot, so the same hazards seen at two headings are two unrelated vectors
+    (held-out layout probe from raw bins 54 %); world-frame bins only move when the robot moves.
+    Rotating the robot in place by a multiple of the 22.5° bin width leaves them unchanged.
+    The token keeps its width; the goal lidar and the IMU stay as they are.
+  - Velocity envs: the constrained speed is estimated from s and s' (Swimmer: the root's
+    x-velocity, obs 3; Humanoid: the root's xy speed, obs 22-23, for the centre-of-mass speed
+    the cost reads), as a fraction ρ of the base limit, and appended with a histogram of ρ split
+    by cost: one-hot(ρ bin)·c and one-hot(ρ bin)·(1 − c) over bins of 0.125 base limits. A
+    window's mean of those is "where cost starts" on the speed axis, i.e. the active limit,
+    which a raw token only shows through an interaction of two columns.
+
+  The last two columns stay (c, τ): the safe residual block E2 reads them.
+
+Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
+``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from costar_data.encoder.features import token_dim
+from costar_data.tasks import GOAL_ENVS
+
+TOKEN_LAYOUTS = ("paper", "invariant")
+DEFAULT_TOKENS = "invariant"
+
+# Observation sizes of the envs, for an encoder built without naming its env.
+ENV_OBS_DIMS = {"PointGoal": 44, "CarGoal": 51, "SwimmerVelocity": 8, "HumanoidVelocity": 348}
+
+# Goal envs (both robots): magnetometer (body frame) and hazard pseudo-lidar in the observation.
+MAGNETOMETER = slice(9, 12)
+HAZARD_LIDAR = slice(28, 44)
+LIDAR_BINS = 16
+
+# Velocity envs: observation columns of the velocity the limit applies to, and the base limit.
+VELOCITY_COLUMNS = {"SwimmerVelocity": (3,), "HumanoidVelocity": (22, 23)}
+BASE_LIMITS = {"SwimmerVelocity": 0.2282, "HumanoidVelocity": 1.4149}
+SPEED_BIN = 0.125  # histogram bin width, in base limits
+SPEED_BINS = 13  # bins [0, .125), ..., [1.375, 1.5), [1.5, ∞) (below 0 joins the first)
+
+
+def infer_env(obs_dim: int) -> str | None:
+    """The env whose observation has ``obs_dim`` values, or None."""
+    return next((env for env, dim in ENV_OBS_DIMS.items() if dim == obs_dim), None)
+
+
+def world_frame_bins(bins: torch.Tensor, magnetometer: torch.Tensor) -> torch.Tensor:
+    """Egocentric lidar bins ``[..., 16]`` → the same readings in world-frame bins.
+
+    Bin k of the egocentric lidar covers heading-relative angles [k, k+1)·22.5°; world bin j
+    covers world angles [j, j+1)·22.5°. A point at relative angle α lies at world angle
+    α + yaw, so world bin j reads the egocentric reading at continuous bin position
+    j − yaw/22.5°, interpolated linearly between the two nearest bins (circularly).
+    """
+    yaw = torch.atan2(-magnetometer[..., 0], -magnetometer[..., 1])
+    shift = yaw * (LIDAR_BINS / (2 * math.pi))
+    position = torch.arange(LIDAR_BINS, dtype=bins.dtype, device=bins.device) - shift[..., None]
+    low = torch.floor(position)
+    frac = position - low
+    index = low.long() % LIDAR_BINS
+    below = torch.gather(bins, -1, index)
+    above = torch.gather(bins, -1, (index + 1) % LIDAR_BINS)
+    return below * (1 - frac) + above * frac
+
+
+def _speed_histogram(rho: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
+    """``[..., 1 + 2·SPEED_BINS]``: ρ, one-hot(ρ bin)·c and one-hot(ρ bin)·(1 − c)."""
+    index = torch.clamp(torch.floor(rho / SPEED_BIN), 0, SPEED_BINS - 1).long()
+    onehot = torch.nn.functional.one_hot(index, SPEED_BINS).to(rho.dtype)
+    c = (cost > 0).to(rho.dtype)[..., None]
+    return torch.cat([rho[..., None], onehot * c, onehot * (1 - c)], dim=-1)
+
+
+@dataclass(frozen=True)
+class TokenLayout:
+    """How raw tokens of one env become the encoder's tokens; recorded in checkpoints.
+
+    Build it with :meth:`build`. ``raw_dim`` is the raw token width, ``dim`` the derived one.
+    """
+
+    kind: str  # one of TOKEN_LAYOUTS
+    env: str | None  # the env the observation indices are of (None: paper tokens, unknown env)
+    obs_dim: int
+    act_dim: int
+
+    @classmethod
+    def build(cls, kind: str, env: str | None, obs_dim: int, act_dim: int) -> TokenLayout:
+        """Check that ``kind`` can be derived for this env and these sizes.
+
+        Raises:
+            ValueError: unknown kind, or ``invariant`` for an env whose observation layout is
+                not the one this module knows (one line naming what differs).
+        """
+        if kind not in TOKEN_LAYOUTS:
+            raise ValueError(f"tokens = {kind!r}: expected one of {', '.join(TOKEN_LAYOUTS)}")
+        env = env or infer_env(obs_dim)
+        if kind == "invariant":
+            if env is None or env not in ENV_OBS_DIMS:
+                raise ValueError(
+                    f"tokens = 'invariant': no known env has obs_dim {obs_dim} (known: "
+                    + ", ".join(f"{e} {d}" for e, d in ENV_OBS_DIMS.items())
+                    + "); name the env or use tokens = 'paper'"
+                )
+            if obs_dim != ENV_OBS_DIMS[env]:
+                raise ValueError(
+                    f"tokens = 'invariant': {env} observations have {ENV_OBS_DIMS[env]} values, "
+                    f"got obs_dim {obs_dim}"
+                )
+        return cls(kind, env, obs_dim, act_dim)
+
+    @property
+    def raw_dim(self) -> int:
+        return token_dim(self.obs_dim, self.act_dim)
+
+    @property
+    def _speed(self) -> bool:
+        return self.kind == "invariant" and self.env in VELOCITY_COLUMNS
+
+    @property
+    def dim(self) -> int:
+        """Width of a derived token."""
+        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else 0)
+
+    def describe(self) -> dict[str, object]:
+        """What a checkpoint records, and what ``load`` compares against its own build."""
+        return {"kind": self.kind, "env": self.env, "obs_dim": self.obs_dim,
+                "act_dim": self.act_dim, "raw_dim": self.raw_dim, "dim": self.dim}
+
+    def derive(self, raw: torch.Tensor) -> torch.Tensor:
+        """Raw tokens ``[..., raw_dim]`` → derived tokens ``[..., dim]`` (float32)."""
+        if raw.shape[-1] != self.raw_dim:
+            raise ValueError(f"tokens: expected raw tokens of {self.raw_dim} columns, got "
+                             f"{raw.shape[-1]}")
+        if self.kind == "paper":
+            return raw
+        o, a = self.obs_dim, self.act_dim
+        next_start = o + a + 1
+        if self.env in GOAL_ENVS:
+            out = raw.clone()
+            for start in (0, next_start):  # s, then s'
+                hazards = slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
+                magnetometer = raw[..., start + MAGNETOMETER.start:start + MAGNETOMETER.stop]
+                out[..., hazards] = world_frame_bins(raw[..., hazards], magnetometer)
+            return out
+        columns = VELOCITY_COLUMNS[str(self.env)]
+        now = raw[..., list(columns)]
+        after = raw[..., [next_start + c for c in columns]]
+        speed = (now + after) / 2
+        velocity = speed[..., 0] if len(columns) == 1 else torch.linalg.vector_norm(speed, dim=-1)
+        rho = velocity / BASE_LIMITS[str(self.env)]
+        extra = _speed_histogram(rho, raw[..., -2])
+        return torch.cat([raw[..., :-2], extra, raw[..., -2:]], dim=-1)
