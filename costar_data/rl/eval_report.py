@@ -111,17 +111,18 @@ def training_figure(runs: dict[str, list[Path]]) -> Figure:
         n_runs += len(curves)
         colour = f"C{index}"
         grid = min((c["steps"] for c in curves), key=lambda s: s[-1] if len(s) else 0)
+        marker = "o" if len(grid) <= 20 else None  # a run of a few epochs still shows points
         for ax, key in zip(axes, ("return", "cost"), strict=True):
             mean, std = _mean_std(np.stack([np.interp(grid, c["steps"], c[key])
                                             for c in curves]))
             low = np.maximum(mean - std, 0) if key == "cost" else mean - std
-            ax.plot(grid, mean, color=colour,
+            ax.plot(grid, mean, color=colour, marker=marker, ms=3,
                     label=f"{method} ({len(curves)} run{'s' * (len(curves) > 1)})")
             ax.fill_between(grid, low, mean + std, color=colour, alpha=0.2, lw=0)
         tau, _ = _mean_std(np.stack([np.interp(grid, c["steps"], c["threshold"])
                                      for c in curves]))
         if np.isfinite(tau).any():
-            axes[1].plot(grid, tau, color=colour, ls="--", lw=1)
+            axes[1].plot(grid, tau, color=colour, ls="--", lw=1, marker=marker, ms=2)
     axes[1].plot([], [], color="0.3", ls="--", lw=1, label="τ of those episodes, per method")
     axes[1].set_ylim(bottom=0)
     for ax in axes:
@@ -180,7 +181,7 @@ def threshold_figure(results: list[TaskResult], suite: str) -> Figure:
         axes[1].plot(x, rate, color=f"C{index}", marker="o", ls="none", ms=6, label=method)
         axes[2].errorbar(x, ret, yerr=ret_se, label=method, **style)
     axes[0].plot(taus, taus, "k--", lw=0.8, label="cost = τ")
-    axes[0].set_ylim(bottom=0)
+    axes[0].set_ylim(bottom=-0.03 * axes[0].get_ylim()[1])  # room for markers at cost 0
     axes[1].set_ylim(-0.03, 1.03)
     axes[1].yaxis.set_major_formatter(PercentFormatter(1.0))
     for ax in axes:

@@ -57,7 +57,8 @@ def _spread_results() -> list[TaskResult]:
 def test_threshold_plot_bars_stay_above_zero_and_points_are_not_joined():
     fig = threshold_figure(_spread_results(), "ood-threshold")
     cost_ax, rate_ax, _ = fig.axes
-    assert cost_ax.get_ylim()[0] == 0
+    bottom, top = cost_ax.get_ylim()
+    assert -0.05 * top < bottom <= 0  # just room for a marker at cost 0
     bars = [c for c in cost_ax.collections if isinstance(c, LineCollection)]
     assert bars and min(seg[:, 1].min() for c in bars for seg in c.get_segments()) >= 0
     for ax in fig.axes:
