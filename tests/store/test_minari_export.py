@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import gymnasium
 import numpy as np
 import pytest
@@ -93,3 +95,11 @@ def test_refusals_leave_nothing_behind(store, root, tmp_path, capsys, episode):
     assert "one env at a time with --task" in capsys.readouterr().err
     leftovers = [p.name for p in root.rglob("*") if p.name.startswith(".")]
     assert leftovers == [] and sorted(minari.list_local_datasets()) == [DATASET]
+
+
+def test_without_minari_one_line_says_what_to_install(store, root, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "minari", None)  # import minari fails
+    assert _export(str(store.path), DATASET) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pip install "costar_data[minari]"' in err[0]
+    assert not root.exists() or not any(root.iterdir())
