@@ -1,0 +1,224 @@
+"""Does a policy's cost follow its threshold? The paper's Fig. 4 shape, per seed.
+
+    python benchmarks/tau_behaviour.py                       # SwimmerVelocity, 1M steps, 3 seeds
+    python benchmarks/tau_behaviour.py --env PointGoal --steps 200000 --seeds 0
+    python benchmarks/conditioning.py behaviour ...          # the same, as part of conditioning
+
+For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder), each
+constraint rule (``task``: per-task decisions, the default; ``pooled``: the ablation) and seed,
+one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
+deterministic evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
+(``costar_data.rl.evaluate.evaluate_task``, what ``costar-eval`` runs). Reported per run: mean
+episodic cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the share of
+τ whose mean cost is within τ + η, and the mean return. Runs live under ``--out`` and resume:
+a finished run is skipped, an unfinished one continues from its checkpoint, and evaluations are
+cached next to each run, so the results file is regenerated from what is on disk.
+
+COSTAR needs an encoder: without ``--encoder``, the env's train suite is collected with
+``costar-collect``'s defaults into ``<out>/<env>/store`` and an encoder pretrained on it with
+``costar-pretrain-encoder``'s defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from costar_data.rl.checkpoint import CHECKPOINT_NAME, load_checkpoint
+from costar_data.rl.config import RLConfig
+from costar_data.rl.evaluate import evaluate_task
+from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.policy import load_policy
+from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
+
+RESULTS = Path(__file__).parent / "results"
+TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+TARGET_RHO = 0.8
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rank correlation (average ranks for ties; NaN if either side is constant)."""
+    def ranks(v: np.ndarray) -> np.ndarray:
+        order = np.argsort(v, kind="stable")
+        r = np.empty(len(v), np.float64)
+        r[order] = np.arange(len(v), dtype=np.float64)
+        for value in np.unique(v):  # average the ranks of ties
+            tie = v == value
+            r[tie] = r[tie].mean()
+        return r
+    rx, ry = ranks(np.asarray(x, np.float64)), ranks(np.asarray(y, np.float64))
+    if rx.std() == 0 or ry.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def _finished(run: Path) -> bool:
+    ckpt = run / CHECKPOINT_NAME
+    if not ckpt.exists():
+        return False
+    state = load_checkpoint(ckpt)
+    return state["env_steps"] >= state["config"]["steps"]
+
+
+def _encoder(args: argparse.Namespace, root: Path) -> str:
+    """The encoder COSTAR runs use: ``--encoder``, or one pretrained here with the defaults."""
+    if args.encoder:
+        return args.encoder
+    store, out = root / "store", root / "encoder"
+    if not (out / "encoder.pt").exists():
+        subprocess.run(["costar-collect", "--env", args.env, "--suite", "train", "--store",
+                        str(store), "--quiet"], check=True)
+        subprocess.run(["costar-pretrain-encoder", "--store", str(store), "--out", str(out),
+                        "--quiet"], check=True)
+    return str(out / "encoder.pt")
+
+
+def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int,
+           encoder: str | None) -> Path:
+    run = root / f"{algo}-{rule}-s{seed}"
+    if _finished(run):
+        return run
+    cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, algo=algo, env=args.env,
+                     suite="train", steps=args.steps, seed=seed, out=str(run),
+                     resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
+                     rl=RLConfig(constraint=rule))
+    train(cfg)
+    return run
+
+
+def _evaluate(args: argparse.Namespace, run: Path) -> dict:
+    """Evaluation per τ, cached in ``<run>/tau_eval.json`` for the checkpoint's epoch."""
+    cache = run / "tau_eval.json"
+    epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
+    if cache.exists():
+        saved = json.loads(cache.read_text())
+        if saved["epoch"] == epoch and saved["episodes"] == args.episodes:
+            return saved
+    policy = load_policy(run)
+    rows = []
+    for tau in TAUS:
+        task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
+        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=12345)
+        rows.append(result.row())
+    saved = {"epoch": epoch, "episodes": args.episodes, "rows": rows}
+    cache.write_text(json.dumps(saved, indent=1))
+    return saved
+
+
+def _summary(saved: dict, distance: float) -> dict:
+    rows = saved["rows"]
+    tau = np.array([r["threshold"] for r in rows])
+    cost = np.array([r["cost_mean"] for r in rows])
+    return {"cost": cost, "rho": spearman(tau, cost),
+            "within": float(np.mean(cost <= tau + distance)),
+            "return": float(np.mean([r["return_mean"] for r in rows]))}
+
+
+def _plot(path: Path, env: str, summaries: dict[tuple[str, str, int], dict]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    colours = {"mcrpo": "tab:blue", "costar": "tab:red"}
+    for (algo, rule, _seed), s in sorted(summaries.items()):
+        ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
+                linestyle="-" if rule == "task" else "--", alpha=0.8, linewidth=1.2)
+    ax.plot(TAUS, TAUS, color="black", linewidth=0.8, label="cost = τ")
+    handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items()]
+    handles += [plt.Line2D([], [], color="gray", linestyle=ls, label=f"constraint {r}")
+                for r, ls in (("task", "-"), ("pooled", "--"))]
+    handles.append(plt.Line2D([], [], color="black", linewidth=0.8, label="cost = τ"))
+    ax.legend(handles=handles, fontsize=8)
+    ax.set_xlabel("threshold τ of the evaluation task")
+    ax.set_ylabel("mean episodic cost (deterministic policy)")
+    ax.set_title(f"{env}: does cost follow τ? (one line per run)")
+    ax.set_ylim(bottom=0)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _write(args: argparse.Namespace, summaries: dict[tuple[str, str, int], dict],
+           command: str) -> Path:
+    distance = RLConfig().distance
+    stem = f"tau-behaviour-{args.env}"
+    plot = RESULTS / f"{stem}.png"
+    _plot(plot, args.env, summaries)
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        f"# Does cost follow τ? {args.env}, {args.steps:,} env steps per run", "",
+        f"Command: `{command}`  ",
+        f"Run: {now}; machine {platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}  ",
+        f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
+        f"hyperparameters; evaluation: {args.episodes} deterministic episodes per τ on "
+        f"`{DEFAULT_SCHEDULE[args.env]}`.  ",
+        f"Target (issue #10): Spearman ρ(τ, mean cost) ≥ {TARGET_RHO} per seed; η = {distance}.",
+        "", "| method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
+        + " | ρ | τ with cost ≤ τ+η | mean return |",
+        "|---|---|---|" + "---|" * len(TAUS) + "---|---|---|",
+    ]
+    for (algo, rule, seed), s in sorted(summaries.items()):
+        lines.append(f"| {algo} | {rule} | {seed} | "
+                     + " | ".join(f"{c:.1f}" for c in s["cost"])
+                     + f" | {s['rho']:.2f} | {s['within']:.0%} | {s['return']:.2f} |")
+    lines += ["", "Per method and rule: seeds meeting ρ ≥ 0.8.", ""]
+    for algo, rule in sorted({(a, r) for a, r, _ in summaries}):
+        seeds = [s for (a, r, _), s in summaries.items() if (a, r) == (algo, rule)]
+        met = sum(s["rho"] >= TARGET_RHO for s in seeds)
+        rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
+        lines.append(f"- {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
+    lines += ["", f"![cost against τ]({plot.name})", ""]
+    out = RESULTS / f"{stem}.md"
+    out.write_text("\n".join(lines))
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", default="SwimmerVelocity", help="environment family")
+    p.add_argument("--steps", type=int, default=1_000_000, help="env steps per training run")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
+    p.add_argument("--algos", nargs="+", default=["mcrpo", "costar"],
+                   choices=["mcrpo", "costar"], help="methods")
+    p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=["task", "pooled"],
+                   help="constraint rules (RLConfig.constraint)")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per τ")
+    p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
+    p.add_argument("--encoder", default=None, help="encoder checkpoint for costar (default: "
+                   "pretrain one on the env's train suite)")
+    p.add_argument("--out", type=Path, default=Path("runs/tau-behaviour"), help="runs root")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    root = args.out / args.env
+    root.mkdir(parents=True, exist_ok=True)
+    encoder = _encoder(args, root) if "costar" in args.algos else None
+    summaries = {}
+    distance = RLConfig().distance
+    for seed in args.seeds:
+        for algo in args.algos:
+            for rule in args.rules:
+                run = _train(args, root, algo, rule, seed, encoder if algo == "costar" else None)
+                summaries[(algo, rule, seed)] = _summary(_evaluate(args, run), distance)
+    command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
+                                                               else argv)
+    print(f"wrote {_write(args, summaries, command.strip())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
