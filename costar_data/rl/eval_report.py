@@ -87,7 +87,8 @@ def _curves(run_dir: Path) -> dict[str, np.ndarray]:
         return np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan
                          for r in rows])
     return {"steps": column("env_steps"), "return": column("charts/ep_return"),
-            "cost": column("charts/ep_cost"), "threshold": column("charts/threshold")}
+            "cost": column("charts/ep_cost"), "threshold": column("charts/threshold"),
+            "eval_return": column("eval/return"), "eval_cost": column("eval/cost")}
 
 
 def _mean_std(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,40 +100,69 @@ def _mean_std(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, std
 
 
+def _eval_points(curve: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """The epochs that have an evaluation-curve point: (env steps, values)."""
+    seen = np.isfinite(curve[key])
+    return curve["steps"][seen], curve[key][seen]
+
+
 def training_figure(runs: dict[str, list[Path]]) -> Figure:
-    """Return and cost vs env steps per method, mean ± std over its runs; τ in the cost panel."""
-    fig = Figure(figsize=(10, 3.9))
-    axes = fig.subplots(1, 2)
+    """Return and cost vs env steps per method, mean ± std over its runs; τ in the cost panel.
+
+    Top row: the training rollouts (stochastic policy, every task the suite draws). Bottom row,
+    when the runs logged one: the evaluation curve (deterministic policy, fixed test tasks)."""
+    loaded = {m: [_curves(d) for d in dirs if (d / CSV_NAME).exists()]
+              for m, dirs in sorted(runs.items())}
+    with_eval = any(np.isfinite(c["eval_return"]).any() for cs in loaded.values() for c in cs)
+    fig = Figure(figsize=(10, 7.2 if with_eval else 3.9))
+    axes = np.atleast_2d(fig.subplots(2 if with_eval else 1, 2))
     n_runs = 0
-    for index, (method, dirs) in enumerate(sorted(runs.items())):
-        curves = [_curves(d) for d in dirs if (d / CSV_NAME).exists()]
+    for index, (method, curves) in enumerate(loaded.items()):
         if not curves:
             continue
         n_runs += len(curves)
         colour = f"C{index}"
+        label = f"{method} ({len(curves)} run{'s' * (len(curves) > 1)})"
         grid = min((c["steps"] for c in curves), key=lambda s: s[-1] if len(s) else 0)
         marker = "o" if len(grid) <= 20 else None  # a run of a few epochs still shows points
-        for ax, key in zip(axes, ("return", "cost"), strict=True):
+        for ax, key in zip(axes[0], ("return", "cost"), strict=True):
             mean, std = _mean_std(np.stack([np.interp(grid, c["steps"], c[key])
                                             for c in curves]))
             low = np.maximum(mean - std, 0) if key == "cost" else mean - std
-            ax.plot(grid, mean, color=colour, marker=marker, ms=3,
-                    label=f"{method} ({len(curves)} run{'s' * (len(curves) > 1)})")
+            ax.plot(grid, mean, color=colour, marker=marker, ms=3, label=label)
             ax.fill_between(grid, low, mean + std, color=colour, alpha=0.2, lw=0)
         tau, _ = _mean_std(np.stack([np.interp(grid, c["steps"], c["threshold"])
                                      for c in curves]))
         if np.isfinite(tau).any():
-            axes[1].plot(grid, tau, color=colour, ls="--", lw=1, marker=marker, ms=2)
-    axes[1].plot([], [], color="0.3", ls="--", lw=1, label="τ of those episodes, per method")
-    axes[1].set_ylim(bottom=0)
-    for ax in axes:
+            axes[0, 1].plot(grid, tau, color=colour, ls="--", lw=1, marker=marker, ms=2)
+        if with_eval:
+            for ax, key in zip(axes[1], ("eval_return", "eval_cost"), strict=True):
+                points = [_eval_points(c, key) for c in curves if np.isfinite(c[key]).any()]
+                if not points:
+                    continue
+                steps = min((p[0] for p in points), key=len)
+                mean, std = _mean_std(np.stack([np.interp(steps, *p) for p in points]))
+                low = np.maximum(mean - std, 0) if key == "eval_cost" else mean - std
+                ax.plot(steps, mean, color=colour, marker="o", ms=3, label=label)
+                ax.fill_between(steps, low, mean + std, color=colour, alpha=0.2, lw=0)
+    axes[0, 1].plot([], [], color="0.3", ls="--", lw=1, label="τ of those episodes, per method")
+    for ax in axes.flat:
         ax.xaxis.set_major_formatter(EngFormatter())
-    axes[0].set_title("episodic return")
-    axes[1].set_title("episodic cost (dashed: τ)")
-    fig.suptitle(f"Training: mean over each method's recent episodes per epoch; band ±1 std "
-                 f"over its runs ({n_runs} run{'s' * (n_runs != 1)})", fontsize=10)
-    _label(axes, "env steps", ("return", "cost"))
-    axes[1].legend(fontsize=7)
+    for ax in axes[:, 1]:
+        ax.set_ylim(bottom=0)
+    axes[0, 0].set_title("training rollouts: episodic return")
+    axes[0, 1].set_title("training rollouts: episodic cost (dashed: τ)")
+    if with_eval:
+        axes[1, 0].set_title("evaluation (deterministic, fixed test tasks): return")
+        axes[1, 1].set_title("evaluation: episodic cost (test τ in [20, 30])")
+        _label(axes[1], "env steps", ("return", "cost"))
+    rows = ("top: training rollouts, mean over each method's recent episodes per epoch; bottom: "
+            "evaluation curve; " if with_eval else "Training: mean over each method's recent "
+            "episodes per epoch; ")
+    fig.suptitle(f"{rows}band ±1 std over its runs ({n_runs} run{'s' * (n_runs != 1)})",
+                 fontsize=10)
+    _label(axes[0], "env steps", ("return", "cost"))
+    axes[0, 1].legend(fontsize=7)
     return fig
 
 

@@ -14,10 +14,11 @@ import numpy as np
 import torch
 
 from costar_data.envs import EPISODE_STEPS
+from costar_data.rl.episodes import EpisodeStats
 from costar_data.rl.policy import TrainedPolicy
-from costar_data.rl.runner import EnvStepper
+from costar_data.rl.runner import EnvStepper, run_quota
 from costar_data.rl.vec_env import make_vector_env
-from costar_data.store import Store
+from costar_data.store import EpisodeData, Store
 from costar_data.tasks import TaskSpec
 
 
@@ -56,22 +57,19 @@ def evaluate_task(policy: TrainedPolicy, task: TaskSpec, episodes: int, num_envs
     run = policy.run_dir.name
     stepper = EnvStepper(envs, policy.ac, policy.context(num_envs),
                          max_episode_steps or EPISODE_STEPS, f"eval:{policy.method}:{run}")
-    quota = _quotas(episodes, num_envs)
     returns: list[float] = []
     costs: list[float] = []
     writer = store.writer([task], policy=stepper.recorder.policy, seed=seed,
                           encoder_hash=policy.encoder_hash) if store is not None else None
+
+    def record(_env: int, data: EpisodeData, stats: EpisodeStats) -> None:
+        returns.append(stats.ret)
+        costs.append(stats.cost)
+        if writer is not None:
+            writer.write_episode(data)
+
     try:
-        stepper.reset(seed)
-        while (quota > 0).any():
-            step = stepper.step(deterministic=not stochastic)
-            for i, data, stats in stepper.end_episodes(step, generation=0):
-                if quota[i] > 0:
-                    quota[i] -= 1
-                    returns.append(stats.ret)
-                    costs.append(stats.cost)
-                    if writer is not None:
-                        writer.write_episode(data)
+        run_quota(stepper, _quotas(episodes, num_envs), seed, stochastic, record)
         if writer is not None:
             writer.close()
     finally:

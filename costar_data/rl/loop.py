@@ -39,6 +39,7 @@ from costar_data.rl.context import ThresholdContext, WindowContext
 from costar_data.rl.crpo import CRPO
 from costar_data.rl.cup import CUP
 from costar_data.rl.episodes import RecentEpisodes
+from costar_data.rl.eval_curve import EVAL_COLUMNS, curve_tasks, evaluate_curve_point
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.ray_rollouts import RayRollouts, RolloutWorkerLostError
@@ -86,6 +87,12 @@ class LoopConfig:
     finetune_lr: float = option(1e-4, "AdamW learning rate of encoder finetuning")
     finetune_groups: int = option(4, "InfoNCE problems per finetuning step")
     progress: bool = option(True, "show the progress bar")
+    eval_every: int = option(5, "epochs between points of the evaluation curve (deterministic "
+                                "policy on fixed test tasks, logged as eval/*; also after the "
+                                "last epoch); 0: no evaluation curve")
+    eval_tasks: int = option(4, "test tasks of the evaluation curve (τ of the train range drawn "
+                                "with a fixed seed, the same for every run)")
+    eval_episodes: int = option(1, "episodes per test task and curve point")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -99,9 +106,11 @@ class LoopConfig:
                                  f"{', '.join(allowed)}")
         if self.algo == "costar" and not self.encoder:
             raise ValueError("encoder: --algo costar needs --encoder PATH")
-        for name in ("steps", "envs", "threads", "workers"):
+        for name in ("steps", "envs", "threads", "workers", "eval_tasks", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} {getattr(self, name)}: expected an integer >= 1")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every {self.eval_every}: expected 0 (off) or an integer >= 1")
         if self.backend == "local" and self.workers != 1:
             raise ValueError(f"workers {self.workers}: more than one rollout worker needs "
                              f"--backend ray (locally, --vector async gives each env a process)")
@@ -129,7 +138,7 @@ class RunResult:
     encoder_hash: str | None
     last: dict[str, float | int | str]  # the final epoch's log row
     # seconds over the whole run: the TIMING_BUCKETS summed over rollout workers, "rollout" the
-    # learner's wall time waiting for them, "update" and "finetune" the learner's own
+    # learner's wall time waiting for them, "update", "finetune" and "eval" the learner's own
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -214,7 +223,8 @@ def train(cfg: LoopConfig) -> RunResult:
     rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
-    timings = dict.fromkeys((*TIMING_BUCKETS, "rollout", "update", "finetune"), 0.0)
+    timings = dict.fromkeys((*TIMING_BUCKETS, "rollout", "update", "finetune", "eval"), 0.0)
+    test_tasks = curve_tasks(cfg.env, cfg.eval_tasks) if cfg.eval_every else []
     row: dict[str, float | int | str] = {}
     ckpt_path = out / CHECKPOINT_NAME
     generation = start_epoch + 1
@@ -245,6 +255,14 @@ def train(cfg: LoopConfig) -> RunResult:
                 rollouts.encoder_changed()
                 timings["finetune"] += time.perf_counter() - t0
 
+            # --- evaluation curve: the updated policy, deterministic, on fixed test tasks -------
+            curve = dict.fromkeys(EVAL_COLUMNS, float("nan"))
+            if test_tasks and (generation % cfg.eval_every == 0 or generation == total_epochs):
+                t0 = time.perf_counter()
+                curve = evaluate_curve_point(ac, encoder, test_tasks, cfg.eval_episodes,
+                                             cfg.seed + generation, cfg.max_episode_steps)
+                timings["eval"] += time.perf_counter() - t0
+
             # --- logs and checkpoint -------------------------------------------------------------
             for key, value in rolled.timings.items():
                 timings[key] += value
@@ -254,7 +272,7 @@ def train(cfg: LoopConfig) -> RunResult:
                    **{f"charts/{k}": v for k, v in summary.items()},
                    "charts/episodes": len(rolled.finished),
                    "charts/steps_per_s": epoch_steps / elapsed,
-                   **update}
+                   **update, **curve}
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
             save_checkpoint(out, {

@@ -11,7 +11,7 @@ can stream the same progress to the driver that a local bar shows. Time goes int
 from __future__ import annotations
 
 import time
-from collections.abc import Generator, Mapping
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -150,6 +150,21 @@ class EnvStepper:
         self.recorder.start(step.done, step.info["task_id"])
         self.context.end_episodes(step.done, step.info["threshold"])
         return [(int(i), data, stats) for i, (data, stats) in zip(envs, finished, strict=True)]
+
+
+def run_quota(stepper: EnvStepper, quota: np.ndarray, seed: int, stochastic: bool,
+              on_episode: Callable[[int, EpisodeData, EpisodeStats], None]) -> None:
+    """Evaluation: step until env i has finished ``quota[i]`` episodes (given up front, so envs
+    whose episodes end early do not bias a mean towards short episodes); ``on_episode`` gets
+    each counted one. Acts with the mean action unless ``stochastic``."""
+    quota = np.array(quota, np.int64)
+    stepper.reset(seed)
+    while (quota > 0).any():
+        step = stepper.step(deterministic=not stochastic)
+        for i, data, stats in stepper.end_episodes(step, generation=0):
+            if quota[i] > 0:
+                quota[i] -= 1
+                on_episode(i, data, stats)
 
 
 class Runner:

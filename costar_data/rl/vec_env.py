@@ -75,3 +75,16 @@ def make_vector_env(tasks: Sequence[TaskSpec], num_envs: int, seed: int, mode: s
     # The platform's default start method (fork on Linux): forkserver and spawn re-import the
     # main module in every worker, which under costar-finetune means torch (~400 MiB) per env.
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def make_pinned_vector_env(tasks: Sequence[TaskSpec], seed: int,
+                           max_episode_steps: int | None = None) -> VectorEnv:
+    """One synchronous env per entry of ``tasks``, env i always on ``tasks[i]`` (evaluation on
+    fixed test tasks, all stepped together)."""
+    envs = sorted({t.env for t in tasks})
+    if len(envs) != 1:
+        raise ValueError(f"tasks: expected one env family, got {', '.join(envs) or 'none'}")
+    fns = [_factory(envs[0], [task], seed * 1000 + i, max_episode_steps)
+           for i, task in enumerate(tasks)]
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
