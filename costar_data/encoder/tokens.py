@@ -10,19 +10,27 @@ Layouts (``EncoderConfig.tokens``):
 * ``paper`` — the COSTAR paper's token, the raw concatenation itself.
 * ``invariant`` (default) — makes the active constraint visible to a per-token embedding:
 
-  - Goal envs: the 16 hazard-lidar bins of s and s' are de-rotated to the world frame with the
-    heading the magnetometer gives (body-frame field of the world field (0, -0.5, 0):
-    ``yaw = atan2(-m_x, -m_y)``), by linear interpolation between neighbouring bins. The raw bins
-    rotate with the robot, so the same hazards seen at two headings are two unrelated vectors
-    (held-out layout probe from raw bins 54 %); world-frame bins only move when the robot moves.
-    Rotating the robot in place by a multiple of the 22.5° bin width leaves them unchanged.
-    The token keeps its width; the goal lidar and the IMU stay as they are.
+  - Goal envs: the layout's own shape, independent of where the robot stands and how it faces.
+    Each hazard-lidar bin k of s' that sees something places a point at its distance
+    ``3 (1 − reading)`` in the direction of the bin's centre; the histogram of the distances
+    between every two such points (bins of 0.2 m, the last ≥ 3 m) is appended. Distances between
+    hazards do not change when the robot moves or turns, and layouts A and B have different
+    ones: a linear probe on a 64-step window's mean of this histogram reads the layout of
+    held-out episodes at 0.97 (PointGoal) / 0.98 (CarGoal), against 0.52 for the mean of the
+    raw token and 0.79 for sorted bins (benchmarks/results/conditioning.md). The 16 hazard bins
+    of s and s' are also de-rotated to the world frame with the heading the magnetometer gives
+    (body-frame reading of the world field (0, -0.5, 0): ``yaw = atan2(-m_x, -m_y)``), by linear
+    interpolation between neighbouring bins, since the raw bins rotate with the robot. Rotating
+    the robot in place by a multiple of the 22.5° bin width leaves both unchanged. The goal
+    lidar and the IMU stay as they are.
   - Velocity envs: the constrained speed is estimated from s and s' (Swimmer: the root's
     x-velocity, obs 3; Humanoid: the root's xy speed, obs 22-23, for the centre-of-mass speed
     the cost reads), as a fraction ρ of the base limit, and appended with a histogram of ρ split
     by cost: one-hot(ρ bin)·c and one-hot(ρ bin)·(1 − c) over bins of 0.125 base limits. A
     window's mean of those is "where cost starts" on the speed axis, i.e. the active limit,
-    which a raw token only shows through an interaction of two columns.
+    which a raw token only shows through an interaction of two columns: a linear probe on the
+    window mean reads the limit (full / half / quarter) of held-out Swimmer episodes at 0.96
+    balanced accuracy, against 0.48 for the mean of the raw token.
 
   The last two columns stay (c, τ): the safe residual block E2 reads them.
 
@@ -50,6 +58,11 @@ ENV_OBS_DIMS = {"PointGoal": 44, "CarGoal": 51, "SwimmerVelocity": 8, "HumanoidV
 MAGNETOMETER = slice(9, 12)
 HAZARD_LIDAR = slice(28, 44)
 LIDAR_BINS = 16
+LIDAR_RANGE = 3.0  # m, the pseudo-lidar's max distance
+PAIR_BIN = 0.2  # m, width of the inter-hazard distance histogram's bins
+PAIR_BINS = 16  # [0, 0.2), ..., [2.8, 3.0), [3.0, ∞)
+_BIN_ANGLES = (torch.arange(LIDAR_BINS, dtype=torch.float32) + 0.5) * (2 * math.pi / LIDAR_BINS)
+_UPPER = torch.triu(torch.ones(LIDAR_BINS, LIDAR_BINS, dtype=torch.bool), diagonal=1)
 
 # Velocity envs: observation columns of the velocity the limit applies to, and the base limit.
 VELOCITY_COLUMNS = {"SwimmerVelocity": (3,), "HumanoidVelocity": (22, 23)}
@@ -80,6 +93,27 @@ def world_frame_bins(bins: torch.Tensor, magnetometer: torch.Tensor) -> torch.Te
     below = torch.gather(bins, -1, index)
     above = torch.gather(bins, -1, (index + 1) % LIDAR_BINS)
     return below * (1 - frac) + above * frac
+
+
+def pair_distance_histogram(bins: torch.Tensor) -> torch.Tensor:
+    """Lidar bins ``[..., 16]`` → ``[..., PAIR_BINS]`` counts of distances between detections.
+
+    Every bin that reads > 0 stands for a point at distance ``3 (1 − reading)`` along its
+    centre direction; distances between two such points fall in bins of ``PAIR_BIN`` metres.
+    """
+    distance = LIDAR_RANGE * (1 - bins)
+    angles = _BIN_ANGLES.to(bins.device, bins.dtype)
+    points = torch.stack([distance * torch.cos(angles), distance * torch.sin(angles)], dim=-1)
+    gaps = torch.linalg.vector_norm(points[..., :, None, :] - points[..., None, :, :], dim=-1)
+    seen = bins > 0
+    valid = seen[..., :, None] & seen[..., None, :] & _UPPER.to(bins.device)
+    index = torch.clamp(torch.floor(gaps / PAIR_BIN), 0, PAIR_BINS - 1).long()
+    lead = bins.shape[:-1]
+    counts = torch.zeros(*lead, PAIR_BINS, dtype=bins.dtype, device=bins.device)
+    counts = counts.reshape(-1, PAIR_BINS)
+    counts.scatter_add_(1, index.reshape(counts.shape[0], -1),
+                        valid.reshape(counts.shape[0], -1).to(bins.dtype))
+    return counts.reshape(*lead, PAIR_BINS)
 
 
 def _speed_histogram(rho: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
@@ -138,7 +172,9 @@ class TokenLayout:
     @property
     def dim(self) -> int:
         """Width of a derived token."""
-        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else 0)
+        if self.kind == "paper":
+            return self.raw_dim
+        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else PAIR_BINS)
 
     def describe(self) -> dict[str, object]:
         """What a checkpoint records, and what ``load`` compares against its own build."""
@@ -160,7 +196,9 @@ class TokenLayout:
                 hazards = slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
                 magnetometer = raw[..., start + MAGNETOMETER.start:start + MAGNETOMETER.stop]
                 out[..., hazards] = world_frame_bins(raw[..., hazards], magnetometer)
-            return out
+            after = raw[..., next_start + HAZARD_LIDAR.start:next_start + HAZARD_LIDAR.stop]
+            pairs = pair_distance_histogram(after)
+            return torch.cat([out[..., :-2], pairs, raw[..., -2:]], dim=-1)
         columns = VELOCITY_COLUMNS[str(self.env)]
         now = raw[..., list(columns)]
         after = raw[..., [next_start + c for c in columns]]

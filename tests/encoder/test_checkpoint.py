@@ -113,8 +113,8 @@ def _legacy_checkpoint(path: Path, model: SafeTaskEncoder) -> None:
 
 
 def test_a_checkpoint_of_the_old_token_layout_fails_in_one_line(tmp_path: Path) -> None:
-    # A PointGoal encoder of the old format: raw tokens, 93 columns, exactly as wide as the
-    # invariant layout's, so reading it with the new features would run and mean nothing.
+    # A PointGoal encoder of the old format: statistics and weights of the raw 93-column token,
+    # which the invariant layout no longer is.
     torch.manual_seed(0)
     old = SafeTaskEncoder(dataclasses.replace(CONFIG, tokens="paper"), 44, 2).eval()
     path = tmp_path / "old.pt"

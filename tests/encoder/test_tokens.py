@@ -14,6 +14,7 @@ from costar_data.encoder.tokens import (
     ENV_OBS_DIMS,
     HAZARD_LIDAR,
     MAGNETOMETER,
+    PAIR_BINS,
     TokenLayout,
 )
 
@@ -29,9 +30,15 @@ def _token(obs: np.ndarray, next_obs: np.ndarray, cost: float = 0.0) -> dict[str
 
 
 def _hazard_columns(layout: TokenLayout) -> list[int]:
+    """The hazard lidar's bins of s and s' (world frame once derived)."""
     o, a = layout.obs_dim, layout.act_dim
     return [*range(HAZARD_LIDAR.start, HAZARD_LIDAR.stop),
             *range(o + a + 1 + HAZARD_LIDAR.start, o + a + 1 + HAZARD_LIDAR.stop)]
+
+
+def _pair_columns(layout: TokenLayout) -> list[int]:
+    """The inter-hazard distance histogram the invariant layout appends."""
+    return list(range(layout.raw_dim - 2, layout.raw_dim - 2 + PAIR_BINS))
 
 
 def _pose_obs(env, x: float, y: float, yaw: float) -> np.ndarray:
@@ -49,16 +56,20 @@ def test_rotating_the_robot_in_place_leaves_the_invariant_hazard_features_unchan
     assert env.obs_slices["imu"].stop == MAGNETOMETER.stop  # the magnetometer ends the IMU
     layout = TokenLayout.build("invariant", name, env.observation_space.shape[0], 2)
     paper = TokenLayout.build("paper", name, env.observation_space.shape[0], 2)
-    hazards = _hazard_columns(layout)
+    hazards, pairs = _hazard_columns(layout), _pair_columns(layout)
     for x, y in ((0.35, -0.3), (-1.0, 0.45)):  # clear of every hazard, near several
-        features, raw = [], []
+        features, histograms, raw = [], [], []
         for turn in range(0, 16, 3):  # whole bins: the lidar's sectors land on themselves
             obs = _pose_obs(env, x, y, 0.3 + turn * BIN)
             token = token_matrix(_token(obs, obs), layout.obs_dim, 2)
-            features.append(layout.derive(token)[0, hazards])
+            derived = layout.derive(token)[0]
+            features.append(derived[hazards])
+            histograms.append(derived[pairs])
             raw.append(paper.derive(token)[0, hazards])
-        for f, r in zip(features[1:], raw[1:], strict=True):
+        assert histograms[0].sum() >= 10  # it sees several hazards, so the check means something
+        for f, h, r in zip(features[1:], histograms[1:], raw[1:], strict=True):
             torch.testing.assert_close(f, features[0], atol=2e-3, rtol=0)
+            assert torch.equal(h, histograms[0])
             assert (r - raw[0]).abs().max() > 0.1  # the raw bins rotated with the robot
         # any yaw: bins are 22.5° sectors, so not exact, but far closer than the raw bins
         odd = [_pose_obs(env, x, y, yaw) for yaw in (0.3, 1.1, 2.9, 4.4)]
@@ -73,7 +84,7 @@ def test_encode_derives_the_features_itself():
     config = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
                            residual_hidden=8)
     model = SafeTaskEncoder(config, 44, 2, env="PointGoal").eval()
-    assert model.env == "PointGoal" and model.features == model.raw_features == 93
+    assert model.env == "PointGoal" and (model.raw_features, model.features) == (93, 93 + 16)
     rng = np.random.default_rng(0)
     raw = torch.as_tensor(rng.uniform(-1, 1, (3, 8, 93)), dtype=torch.float32)
     derived = model.layout.derive(raw)
