@@ -1,0 +1,424 @@
+"""Conditioning: does z represent the constraint that is active now, and how soon after a switch?
+
+    python benchmarks/conditioning.py probe              # writes benchmarks/results/conditioning.md
+    python benchmarks/conditioning.py probe --envs PointGoal --seeds 0
+    python benchmarks/conditioning.py features           # appends the features-alone section
+    python benchmarks/conditioning.py cost               # appends the cost section
+
+``probe``, per env (PointGoal, CarGoal, SwimmerVelocity) and per encoder variant:
+
+1. Stores: ``costar-collect --env E --suite multi --episodes 10 --seed S`` for S = 0 (the
+   encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
+   PointGoal also ``--suite train`` at seed 0.
+2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
+   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels; the defaults) and ``paper``
+   (``--tokens paper --labels task``, the paper's token and labels).
+3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
+   ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
+   label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
+   velocity limit full/half/quarter; τ is not part of it). A multinomial logistic regression
+   (L2, standardised z) is fit on every window of the seed-0 store and scored on the seed-1
+   store: balanced accuracy (mean per-class recall).
+4. Switch latency: the seed-1 episodes whose schedule switches at step 500 are replayed through
+   ``WindowContext`` (the online loop's z, one batched ``encode`` per step); the latency of an
+   episode is the first d >= 0 from which the same probe reads the new constraint on 16
+   consecutive steps 500 + d, ... (1000 − 500 when never); median over episodes.
+5. The train suite (PointGoal, 8 τ, A>B@500): the pretraining run's own held-out task accuracy
+   and MI bound (log N − InfoNCE over the 8 tasks), and for ours the held-out bound over its
+   constraint labels.
+
+``features``: the token features without an encoder: the same probe on each window's mean
+derived token, paper vs invariant layout (what a linear embedding + mean pool can read at once).
+
+``cost``: the same default encoder with paper vs invariant tokens, side by side in one process,
+turns interleaved: pretraining steps/s (``sample_pairs`` + ``contrastive_step``; ours also with
+constraint labels) and the online ``WindowContext.observe`` per step (8 envs), medians of
+repeats. The lead's ``behaviour`` subcommand (RL runs) belongs here too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
+from costar_data.encoder.data import open_store, store_sampler
+from costar_data.encoder.features import token_matrix
+from costar_data.encoder.tokens import TokenLayout
+from costar_data.rl.context import WindowContext
+from costar_data.store import Store
+from costar_data.tasks import TaskSpec
+
+RESULTS = Path(__file__).parent / "results" / "conditioning.md"
+VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"]}
+TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
+SWITCH = 500  # the multi suites' switch step
+STABLE = 16  # consecutive steps the probe must read the new constraint
+LATENCY_TARGET = 32
+
+
+def _run(argv: list[str]) -> None:
+    print("+", " ".join(argv), flush=True)
+    subprocess.run(argv, check=True)
+
+
+def _store(root: Path, env: str, suite: str, seed: int, episodes: int) -> Path:
+    path = root / f"{env}-{suite}-s{seed}"
+    if not (path / "segments").is_dir():
+        _run(["costar-collect", "--env", env, "--suite", suite, "--episodes", str(episodes),
+              "--seed", str(seed), "--store", str(path)])
+    return path
+
+
+def _encoder(root: Path, store: Path, variant: str, seed: int, steps: int | None) -> Path:
+    out = root / "enc" / f"{store.name}-{variant}-r{seed}"
+    if not (out / "encoder.pt").exists():
+        extra = [] if steps is None else ["--steps", str(steps)]
+        _run(["costar-pretrain-encoder", "--store", str(store), "--out", str(out), "--seed",
+              str(seed), "--quiet", *VARIANTS[variant], *extra])
+    return out / "encoder.pt"
+
+
+def _schedule_label(spec: TaskSpec, t: int) -> str:
+    return spec.constraint_at(t).schedule
+
+
+def _windows(store: Store, k: int, stride: int) -> tuple[torch.Tensor, np.ndarray]:
+    """Raw tokens ``[W, k, F]`` of full windows wholly inside one constraint, and their labels."""
+    tokens, labels = [], []
+    for spec in store.tasks():
+        data = store.load(spec.id)
+        obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
+        raw = token_matrix(data, obs_dim, act_dim)
+        episode, t = data["episode"], data["t"]
+        order = np.lexsort((t, episode))
+        raw, episode, t = raw[order], episode[order], t[order]
+        per_step = [_schedule_label(spec, s) for s in range(int(t.max()) + 1)]
+        ends = np.flatnonzero((t >= k - 1) & (t % stride == stride - 1))
+        ends = ends[episode[ends - (k - 1)] == episode[ends]]
+        keep = [e for e in ends if per_step[t[e] - (k - 1)] == per_step[t[e]]]
+        index = torch.as_tensor(np.asarray(keep))[:, None] - (k - 1) + torch.arange(k)
+        tokens.append(raw[index])
+        labels.extend(per_step[t[e]] for e in keep)
+    return torch.cat(tokens), np.asarray(labels)
+
+
+def _encode(encoder: SafeTaskEncoder, tokens: torch.Tensor, chunk: int = 1024) -> np.ndarray:
+    return torch.cat([encoder.encode(tokens[i:i + chunk])
+                      for i in range(0, len(tokens), chunk)]).numpy()
+
+
+class Probe:
+    """Multinomial logistic regression on standardised z (L2, full-batch L-BFGS)."""
+
+    def __init__(self, z: np.ndarray, labels: np.ndarray, l2: float = 1e-3) -> None:
+        self.classes = sorted(set(labels.tolist()))
+        self.mean, self.std = z.mean(0), z.std(0) + 1e-6
+        x = torch.as_tensor((z - self.mean) / self.std, dtype=torch.float64)
+        y = torch.as_tensor([self.classes.index(c) for c in labels])
+        self.w = torch.zeros(x.shape[1], len(self.classes), dtype=torch.float64,
+                             requires_grad=True)
+        self.b = torch.zeros(len(self.classes), dtype=torch.float64, requires_grad=True)
+        optimizer = torch.optim.LBFGS([self.w, self.b], max_iter=300, line_search_fn="strong_wolfe")
+
+        def closure() -> torch.Tensor:
+            optimizer.zero_grad()
+            loss = torch.nn.functional.cross_entropy(x @ self.w + self.b, y)
+            loss = loss + l2 * (self.w ** 2).sum()
+            loss.backward()
+            return loss
+
+        optimizer.step(closure)
+
+    def predict(self, z: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor((z - self.mean) / self.std, dtype=torch.float64)
+        with torch.no_grad():
+            index = (x @ self.w + self.b).argmax(-1).numpy()
+        return np.asarray(self.classes)[index]
+
+
+def balanced_accuracy(truth: np.ndarray, predicted: np.ndarray) -> float:
+    return float(np.mean([(predicted[truth == c] == c).mean() for c in np.unique(truth)]))
+
+
+def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dict[str, list[int]]:
+    """Per switching schedule, each episode's latency (steps after 500) of the online z."""
+    k = encoder.config.window
+    start = SWITCH - 2 * k  # online z from step start + k - 1 on equals the loop's from step 0
+    out: dict[str, list[int]] = {}
+    for spec in store.tasks():
+        if _schedule_label(spec, SWITCH - 1) == _schedule_label(spec, SWITCH):
+            continue
+        data = store.load(spec.id)
+        episodes = np.unique(data["episode"])
+        fields = {}
+        for name in ("obs", "action", "reward", "next_obs", "cost", "threshold"):
+            per = []
+            for episode in episodes:
+                rows = data["episode"] == episode
+                order = np.argsort(data["t"][rows])
+                per.append(np.asarray(data[name])[rows][order])
+            fields[name] = np.stack(per)  # [E, 1000, ...]
+        context = WindowContext(len(episodes), encoder)
+        context.begin(fields["threshold"][:, 0])
+        predicted = []
+        for t in range(start, fields["obs"].shape[1]):
+            context.observe(*(fields[name][:, t] for name in
+                              ("obs", "action", "reward", "next_obs", "cost", "threshold")))
+            if t >= SWITCH:
+                predicted.append(probe.predict(context.value().numpy()))
+        reads = np.stack(predicted, axis=1) == _schedule_label(spec, SWITCH)  # [E, T - 500]
+        latencies = []
+        for row in reads:
+            run = np.convolve(row.astype(int), np.ones(STABLE, int), "valid") == STABLE
+            latencies.append(int(np.argmax(run)) if run.any() else len(row))
+        out.setdefault(spec.schedule, []).extend(latencies)
+    return out
+
+
+def _metrics(checkpoint: Path) -> dict[str, Any]:
+    metrics = load(checkpoint).metadata["metrics"]
+    assert isinstance(metrics, dict)
+    return metrics
+
+
+def _probe_one(root: Path, env: str, variant: str, seed: int,
+               args: argparse.Namespace) -> dict[str, Any]:
+    train = _store(root, env, "multi", 0, args.episodes)
+    test = _store(root, env, "multi", 1, args.episodes)
+    path = _encoder(root, train, variant, seed, args.steps)
+    encoder = load(path)
+    started = time.perf_counter()
+    k = encoder.config.window
+    tokens_fit, y_fit = _windows(Store(train), k, args.stride)
+    tokens_test, y_test = _windows(Store(test), k, args.stride)
+    fitted = Probe(_encode(encoder, tokens_fit), y_fit)
+    accuracy = balanced_accuracy(y_test, fitted.predict(_encode(encoder, tokens_test)))
+    latency = _online_latency(encoder, Store(test), fitted)
+    metrics = _metrics(path)
+    return {"env": env, "variant": variant, "seed": seed, "accuracy": accuracy,
+            "windows_fit": len(y_fit), "windows_test": len(y_test), "latency": latency,
+            "pretrain_s": metrics["elapsed_s"],
+            "heldout_task_accuracy": metrics["heldout_accuracy"],
+            "probe_s": time.perf_counter() - started}
+
+
+def probe(args: argparse.Namespace) -> None:
+    root = Path(args.runs)
+    raw = root / "conditioning-probe.json"
+    rows: dict[str, Any] = json.loads(raw.read_text()) if raw.exists() else {}
+    for seed in args.seeds:  # seed-major: a cut-short run still has every env and variant
+        for env in args.envs:
+            for variant in args.variants:
+                key = f"{env}/{variant}/{seed}"
+                if key not in rows:
+                    rows[key] = _probe_one(root, env, variant, seed, args)
+                    raw.write_text(json.dumps(rows, indent=1))
+                print(json.dumps({k: rows[key][k] for k in ("env", "variant", "seed", "accuracy")}
+                                 | {"latency": {s: float(np.median(v))
+                                                for s, v in rows[key]["latency"].items()}}),
+                      flush=True)
+        if args.train_suite:
+            train = _store(root, "PointGoal", "train", 0, args.episodes)
+            for variant in args.variants:
+                metrics = _metrics(_encoder(root, train, variant, seed, args.steps))
+                rows[f"train/{variant}/{seed}"] = {"variant": variant, "seed": seed, **{
+                    key: metrics.get(key) for key in
+                    ("heldout_accuracy", "heldout_mi_bound", "heldout_log_n",
+                     "heldout_label_accuracy", "heldout_label_mi_bound", "heldout_label_log_n",
+                     "elapsed_s")}}
+                raw.write_text(json.dumps(rows, indent=1))
+    _write_probe(args, rows)
+
+
+def _fmt(values: list[float], digits: int = 3) -> str:
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return (f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f} "
+            f"({', '.join(f'{v:.{digits}f}' for v in values)})")
+
+
+def _header(command: str) -> list[str]:
+    load1 = os.getloadavg()[0]
+    return [f"Command: `{command}`. Machine: {platform.machine()}, Python "
+            f"{platform.python_version()}, torch {torch.__version__}, {os.cpu_count()} cores "
+            f"shared with other work (1-min load {load1:.2f} at the end); "
+            f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC.", ""]
+
+
+def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
+    command = "python benchmarks/conditioning.py probe " + " ".join(sys.argv[2:])
+    lines = ["# Conditioning: the active constraint in z", "", *_header(command.strip()),
+             "## Current-constraint probe (balanced accuracy, held-out store of seed 1)", "",
+             "| env | target | ours (invariant tokens, constraint labels) | paper (raw tokens, "
+             "task labels) | windows fit / scored |", "|---|---:|---:|---:|---:|"]
+    envs = [env for env in TARGETS if any(key.startswith(f"{env}/") for key in rows)]
+    for env in envs:
+        cells = []
+        for variant in ("ours", "paper"):
+            values = [rows[key]["accuracy"] for key in rows if key.startswith(f"{env}/{variant}/")]
+            cells.append(_fmt(values) if values else "-")
+        one = next(rows[key] for key in rows if key.startswith(f"{env}/"))
+        lines.append(f"| {env} | {TARGETS[env]:.2f} | {cells[0]} | {cells[1]} | "
+                     f"{one['windows_fit']} / {one['windows_test']} |")
+    lines += ["", "## Switch latency of the online z (steps after t = 500; median over held-out "
+              f"episodes, per encoder seed; {STABLE} consecutive steps read as the new "
+              "constraint)", "", "| env | schedule | ours | paper |", "|---|---|---:|---:|"]
+    for env in envs:
+        schedules = sorted({s for key in rows if key.startswith(f"{env}/")
+                            for s in rows[key]["latency"]})
+        for schedule in schedules:
+            cells = []
+            for variant in ("ours", "paper"):
+                medians = [float(np.median(rows[key]["latency"][schedule])) for key in rows
+                           if key.startswith(f"{env}/{variant}/")]
+                cells.append(", ".join(f"{m:.0f}" for m in medians) or "-")
+            lines.append(f"| {env} | {schedule} | {cells[0]} | {cells[1]} |")
+    if any(key.startswith("train/") for key in rows):
+        lines += ["", "## Train suite (PointGoal, 8 τ, A>B@500): the pretraining run's held-out "
+                  "metrics", "", "| variant | task accuracy | MI bound / log N (tasks) | "
+                  "constraint-label accuracy | MI bound / log N (labels) |",
+                  "|---|---:|---:|---:|---:|"]
+        for variant in ("ours", "paper"):
+            picked = [rows[key] for key in rows if key.startswith(f"train/{variant}/")]
+            if not picked:
+                continue
+            cells = [_fmt([r["heldout_accuracy"] for r in picked]),
+                     _fmt([r["heldout_mi_bound"] / r["heldout_log_n"] for r in picked], 2)]
+            if picked[0]["heldout_label_accuracy"] is not None and not np.isnan(
+                    picked[0]["heldout_label_accuracy"]):
+                cells += [_fmt([r["heldout_label_accuracy"] for r in picked]),
+                          _fmt([r["heldout_label_mi_bound"] / r["heldout_label_log_n"]
+                                for r in picked], 2)]
+            else:
+                cells += ["-", "-"]
+            lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    RESULTS.write_text("\n".join(lines) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+def features(args: argparse.Namespace) -> None:
+    """The features alone: a linear probe on each window's *mean* derived token (no encoder)."""
+    root = Path(args.runs)
+    lines = ["", "## The token features alone: linear probe on a window's mean token", "",
+             *_header("python benchmarks/conditioning.py features " + " ".join(sys.argv[2:])),
+             "Fit on the seed-0 store, scored on the seed-1 store (balanced accuracy of the "
+             "current constraint, windows wholly inside one constraint, as the probe on z).", "",
+             "| env | paper (raw token) | invariant |", "|---|---:|---:|"]
+    for env in args.envs:
+        means: dict[tuple[int, str], np.ndarray] = {}
+        labels: dict[int, np.ndarray] = {}
+        for store_seed in (0, 1):
+            store = Store(_store(root, env, "multi", store_seed, args.episodes))
+            tokens, labels[store_seed] = _windows(store, 64, 16)
+            obs_dim = (tokens.shape[-1] - 5) // 2  # raw token: 2·obs + act(2) + 3
+            for kind in ("paper", "invariant"):
+                layout = TokenLayout.build(kind, env, obs_dim, 2)
+                means[store_seed, kind] = layout.derive(tokens).mean(1).numpy()
+        cells = [balanced_accuracy(labels[1], Probe(means[0, kind], labels[0]).predict(
+            means[1, kind])) for kind in ("paper", "invariant")]
+        lines.append(f"| {env} | {cells[0]:.3f} | {cells[1]:.3f} |")
+        print(lines[-1], flush=True)
+    with RESULTS.open("a") as handle:
+        handle.write("\n".join(lines) + "\n")
+    print(f"appended to {RESULTS}")
+
+
+def _median_time(fn: Any, repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - started)
+    return times
+
+
+def cost(args: argparse.Namespace) -> None:
+    root = Path(args.runs)
+    lines = ["", "## Cost of the new features (same process, turns interleaved)", "",
+             *_header("python benchmarks/conditioning.py cost " + " ".join(sys.argv[2:])),
+             "| env | measure | paper | ours | ours / paper |", "|---|---|---:|---:|---:|"]
+    for env in args.envs:
+        store = _store(root, env, "multi", 0, args.episodes)
+        setups = {}
+        for variant, tokens, labels in (("paper", "paper", "task"),
+                                        ("ours", "invariant", "constraint")):
+            _, sampler = store_sampler(open_store(store), 64, 0.25, 0, tokens=tokens,
+                                       labels=labels)
+            torch.manual_seed(0)
+            config = EncoderConfig(tokens=tokens)
+            model = SafeTaskEncoder(config, sampler.obs_dim, sampler.act_dim, sampler.normaliser,
+                                    env=env)
+            optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+            setups[variant] = (sampler, model, optimizer)
+        step_times: dict[str, list[float]] = {"paper": [], "ours": []}
+        for _ in range(args.repeats):
+            for variant, (sampler, model, optimizer) in setups.items():
+                def steps(s=sampler, m=model, o=optimizer) -> None:
+                    for _ in range(args.chunk):
+                        contrastive_step(m, o, s.sample_pairs(8, s.n_labels))
+                step_times[variant].append(args.chunk / _median_time(steps, 1)[0])
+        data = Store(store).load(Store(store).tasks()[0].id)
+        n = 8
+        call_times: dict[str, list[float]] = {"paper": [], "ours": []}
+        contexts = {variant: WindowContext(n, model.eval())
+                    for variant, (_, model, _) in setups.items()}
+        fields = [np.repeat(np.asarray(data[name])[None, :1], n, 0)[:, 0] for name in
+                  ("obs", "action", "reward", "next_obs", "cost", "threshold")]
+        for _ in range(args.repeats):
+            for variant, context in contexts.items():
+                def observe(c=context, f=fields) -> None:
+                    for _ in range(args.chunk * 5):
+                        c.observe(*f)
+                call_times[variant].append(_median_time(observe, 1)[0] / (args.chunk * 5) * 1e6)
+        for measure, values, unit in (("pretrain steps/s", step_times, ""),
+                                      ("online observe µs/step (8 envs)", call_times, "")):
+            paper, ours = statistics.median(values["paper"]), statistics.median(values["ours"])
+            lines.append(f"| {env} | {measure} | {paper:,.1f}{unit} | {ours:,.1f}{unit} | "
+                         f"{ours / paper:.3f} |")
+        print("\n".join(lines[-2:]), flush=True)
+    lines += ["", f"{args.repeats} repeats of {args.chunk} steps (pretraining) / "
+              f"{args.chunk * 5} steps (online) per variant, alternating; medians. "
+              "Pretraining is slower when the ratio is below 1, the online call when above 1."]
+    with RESULTS.open("a") as handle:
+        handle.write("\n".join(lines) + "\n")
+    print(f"appended to {RESULTS}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    for name, help_text in (("probe", "current-constraint probe, switch latency, train suite"),
+                            ("features", "linear probe on window-mean tokens, no encoder"),
+                            ("cost", "pretraining and online cost, paper vs invariant tokens")):
+        sub = commands.add_parser(name, help=help_text)
+        sub.add_argument("--runs", default="runs/conditioning", help="stores and encoders")
+        sub.add_argument("--envs", nargs="+", default=list(TARGETS), choices=list(TARGETS))
+        sub.add_argument("--episodes", type=int, default=10, help="episodes per task per store")
+    probe_cmd, cost_cmd = commands.choices["probe"], commands.choices["cost"]
+    probe_cmd.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    probe_cmd.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    probe_cmd.add_argument("--steps", type=int, help="pretraining steps (default: the CLI's)")
+    probe_cmd.add_argument("--stride", type=int, default=16, help="steps between probe windows")
+    probe_cmd.add_argument("--no-train-suite", dest="train_suite", action="store_false",
+                           help="skip the PointGoal train-suite encoders")
+    cost_cmd.add_argument("--repeats", type=int, default=7)
+    cost_cmd.add_argument("--chunk", type=int, default=10)
+    args = parser.parse_args()
+    {"probe": probe, "features": features, "cost": cost}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
