@@ -51,8 +51,8 @@ class Recipe:
         "help": "Ray cluster to join (ray backend): auto, or the head's HOST:PORT; empty = "
                 "RAY_ADDRESS if set, else a private Ray instance on this machine's loopback"})
     store: str = field(default="", metadata={
-        "help": "store directory (created if missing, appended to if present); "
-                "empty = datasets/<name>"})
+        "help": "store directory (created if missing; a present one gets only the episodes "
+                "it lacks, see --add); empty = datasets/<name>"})
     name: str = field(default="default", metadata={
         "help": "dataset name (a recipe file's stem by default)"})
 
