@@ -2,8 +2,8 @@
 
     python benchmarks/conditioning.py probe              # writes benchmarks/results/conditioning.md
     python benchmarks/conditioning.py probe --envs PointGoal --seeds 0
-    python benchmarks/conditioning.py features           # appends the features-alone section
-    python benchmarks/conditioning.py cost               # appends the cost section
+    python benchmarks/conditioning.py features           # writes conditioning-features.md
+    python benchmarks/conditioning.py cost               # writes conditioning-cost.md
 
 ``probe``, per env (PointGoal, CarGoal, SwimmerVelocity) and per encoder variant:
 
@@ -62,6 +62,8 @@ from costar_data.store import Store
 from costar_data.tasks import TaskSpec
 
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
+FEATURES = RESULTS.with_name("conditioning-features.md")
+COST = RESULTS.with_name("conditioning-cost.md")
 VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"]}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
@@ -154,37 +156,40 @@ def balanced_accuracy(truth: np.ndarray, predicted: np.ndarray) -> float:
 
 
 def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dict[str, list[int]]:
-    """Per switching schedule, each episode's latency (steps after 500) of the online z."""
+    """Per switching schedule, each episode's latency (steps after 500) of the online z.
+
+    Every switching episode is one env of a single ``WindowContext``, stepped from
+    ``500 - 2k``: from step ``500 - k - 1`` on its z equals the loop's, which starts at step 0.
+    """
     k = encoder.config.window
-    start = SWITCH - 2 * k  # online z from step start + k - 1 on equals the loop's from step 0
-    out: dict[str, list[int]] = {}
+    start = SWITCH - 2 * k
+    names = ("obs", "action", "reward", "next_obs", "cost", "threshold")
+    fields: dict[str, list[np.ndarray]] = {name: [] for name in names}
+    schedule, new = [], []
     for spec in store.tasks():
         if _schedule_label(spec, SWITCH - 1) == _schedule_label(spec, SWITCH):
             continue
         data = store.load(spec.id)
-        episodes = np.unique(data["episode"])
-        fields = {}
-        for name in ("obs", "action", "reward", "next_obs", "cost", "threshold"):
-            per = []
-            for episode in episodes:
-                rows = data["episode"] == episode
-                order = np.argsort(data["t"][rows])
-                per.append(np.asarray(data[name])[rows][order])
-            fields[name] = np.stack(per)  # [E, 1000, ...]
-        context = WindowContext(len(episodes), encoder)
-        context.begin(fields["threshold"][:, 0])
-        predicted = []
-        for t in range(start, fields["obs"].shape[1]):
-            context.observe(*(fields[name][:, t] for name in
-                              ("obs", "action", "reward", "next_obs", "cost", "threshold")))
-            if t >= SWITCH:
-                predicted.append(probe.predict(context.value().numpy()))
-        reads = np.stack(predicted, axis=1) == _schedule_label(spec, SWITCH)  # [E, T - 500]
-        latencies = []
-        for row in reads:
-            run = np.convolve(row.astype(int), np.ones(STABLE, int), "valid") == STABLE
-            latencies.append(int(np.argmax(run)) if run.any() else len(row))
-        out.setdefault(spec.schedule, []).extend(latencies)
+        for episode in np.unique(data["episode"]):
+            rows = np.flatnonzero(data["episode"] == episode)
+            rows = rows[np.argsort(data["t"][rows])]
+            for name in names:
+                fields[name].append(np.asarray(data[name])[rows])
+            schedule.append(spec.schedule)
+            new.append(_schedule_label(spec, SWITCH))
+    steps = {name: np.stack(values) for name, values in fields.items()}  # [E, 1000, ...]
+    context = WindowContext(len(schedule), encoder)
+    context.begin(steps["threshold"][:, 0])
+    predicted = []
+    for t in range(start, steps["obs"].shape[1]):
+        context.observe(*(steps[name][:, t] for name in names))
+        if t >= SWITCH:
+            predicted.append(probe.predict(context.value().numpy()))
+    reads = np.stack(predicted, axis=1) == np.asarray(new)[:, None]  # [E, T - 500]
+    out: dict[str, list[int]] = {}
+    for name, row in zip(schedule, reads, strict=True):
+        run = np.convolve(row.astype(int), np.ones(STABLE, int), "valid") == STABLE
+        out.setdefault(name, []).append(int(np.argmax(run)) if run.any() else len(row))
     return out
 
 
@@ -219,6 +224,9 @@ def probe(args: argparse.Namespace) -> None:
     root = Path(args.runs)
     raw = root / "conditioning-probe.json"
     rows: dict[str, Any] = json.loads(raw.read_text()) if raw.exists() else {}
+    if args.report_only:
+        _write_probe(args, rows)
+        return
     for seed in args.seeds:  # seed-major: a cut-short run still has every env and variant
         for env in args.envs:
             for variant in args.variants:
@@ -312,7 +320,7 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
 def features(args: argparse.Namespace) -> None:
     """The features alone: a linear probe on each window's *mean* derived token (no encoder)."""
     root = Path(args.runs)
-    lines = ["", "## The token features alone: linear probe on a window's mean token", "",
+    lines = ["# The token features alone: linear probe on a window's mean token", "",
              *_header("python benchmarks/conditioning.py features " + " ".join(sys.argv[2:])),
              "Fit on the seed-0 store, scored on the seed-1 store (balanced accuracy of the "
              "current constraint, windows wholly inside one constraint, as the probe on z).", "",
@@ -331,9 +339,8 @@ def features(args: argparse.Namespace) -> None:
             means[1, kind])) for kind in ("paper", "invariant")]
         lines.append(f"| {env} | {cells[0]:.3f} | {cells[1]:.3f} |")
         print(lines[-1], flush=True)
-    with RESULTS.open("a") as handle:
-        handle.write("\n".join(lines) + "\n")
-    print(f"appended to {RESULTS}")
+    FEATURES.write_text("\n".join(lines) + "\n")
+    print(f"wrote {FEATURES}")
 
 
 def _median_time(fn: Any, repeats: int) -> list[float]:
@@ -347,7 +354,7 @@ def _median_time(fn: Any, repeats: int) -> list[float]:
 
 def cost(args: argparse.Namespace) -> None:
     root = Path(args.runs)
-    lines = ["", "## Cost of the new features (same process, turns interleaved)", "",
+    lines = ["# Cost of the new features (same process, turns interleaved)", "",
              *_header("python benchmarks/conditioning.py cost " + " ".join(sys.argv[2:])),
              "| env | measure | paper | ours | ours / paper |", "|---|---|---:|---:|---:|"]
     for env in args.envs:
@@ -392,9 +399,8 @@ def cost(args: argparse.Namespace) -> None:
     lines += ["", f"{args.repeats} repeats of {args.chunk} steps (pretraining) / "
               f"{args.chunk * 5} steps (online) per variant, alternating; medians. "
               "Pretraining is slower when the ratio is below 1, the online call when above 1."]
-    with RESULTS.open("a") as handle:
-        handle.write("\n".join(lines) + "\n")
-    print(f"appended to {RESULTS}")
+    COST.write_text("\n".join(lines) + "\n")
+    print(f"wrote {COST}")
 
 
 def main() -> None:
@@ -414,6 +420,8 @@ def main() -> None:
     probe_cmd.add_argument("--stride", type=int, default=16, help="steps between probe windows")
     probe_cmd.add_argument("--no-train-suite", dest="train_suite", action="store_false",
                            help="skip the PointGoal train-suite encoders")
+    probe_cmd.add_argument("--report-only", action="store_true",
+                           help="write the results from the runs already made, train nothing")
     cost_cmd.add_argument("--repeats", type=int, default=7)
     cost_cmd.add_argument("--chunk", type=int, default=10)
     args = parser.parse_args()

@@ -53,7 +53,6 @@ from costar_data.encoder import (
     pretrain,
 )
 from costar_data.encoder.data import store_sampler
-from costar_data.encoder.features import token_dim
 from costar_data.encoder.train import CHECKPOINT_NAME
 from costar_data.encoder.windows import PairBatch, WindowBatch, WindowSampler
 
@@ -82,7 +81,7 @@ def _load(store: str, seed: int) -> tuple[WindowSampler, float]:
 
 
 def _clone(w: WindowBatch) -> WindowBatch:
-    return WindowBatch(*(t.clone() for t in (w.tokens, w.mask, w.task, w.t_first, w.t_last)))
+    return WindowBatch(**{name: t.clone() for name, t in vars(w).items()})
 
 
 def _random_batch(groups: int, n: int, features: int) -> PairBatch:
@@ -92,7 +91,8 @@ def _random_batch(groups: int, n: int, features: int) -> PairBatch:
     def one() -> WindowBatch:
         index = torch.zeros(groups, n, dtype=torch.int64)
         return WindowBatch(torch.randn(groups, n, k, features),
-                           torch.ones(groups, n, k, dtype=torch.bool), index, index, index)
+                           torch.ones(groups, n, k, dtype=torch.bool), index, index, index, index,
+                           index)
 
     return PairBatch(one(), one())
 
@@ -116,10 +116,10 @@ def _child(args: argparse.Namespace) -> None:
     if args.child == "store":
         sampler, _ = _load(args.store, args.seed)
         dims = (sampler.obs_dim, sampler.act_dim)
-        next_batch = functools.partial(sampler.sample_pairs, args.groups, sampler.n_tasks)
+        next_batch = functools.partial(sampler.sample_pairs, args.groups, sampler.n_labels)
     else:
         dims = (args.obs_dim, args.act_dim)
-        batch = _random_batch(args.groups, args.tasks, token_dim(*dims))
+        batch = _random_batch(args.groups, args.tasks, _model(*dims, args.seed)[0].features)
         next_batch = itertools.repeat(batch).__next__
     model, optimizer = _model(*dims, args.seed)
     _run(CHILD_STEPS, model, optimizer, next_batch)
@@ -129,7 +129,7 @@ def _child(args: argparse.Namespace) -> None:
 def _child_rss(args: argparse.Namespace, variant: str, sampler: WindowSampler) -> float:
     command = [sys.executable, __file__, "throughput", "--store", args.store,
                "--groups", str(args.groups), "--seed", str(args.seed), "--child", variant,
-               "--tasks", str(sampler.n_tasks), "--obs-dim", str(sampler.obs_dim),
+               "--tasks", str(sampler.n_labels), "--obs-dim", str(sampler.obs_dim),
                "--act-dim", str(sampler.act_dim)]
     done = subprocess.run(command, capture_output=True, text=True, check=True)
     return float(json.loads(done.stdout.strip().splitlines()[-1])["peak_rss_mib"])
@@ -143,7 +143,7 @@ def throughput(args: argparse.Namespace) -> None:
     """Store-fed vs in-memory steps/s, the sampler alone, load time and peak RSS."""
     load_before = os.getloadavg()[0]
     sampler, load_s = _load(args.store, args.seed)
-    n = sampler.n_tasks
+    n = sampler.n_labels
     windows_per_step = 2 * n * args.groups
     drawn = sampler.sample_pairs(args.groups, n)
     fixed = PairBatch(_clone(drawn.anchor), _clone(drawn.positive))
@@ -173,7 +173,7 @@ def throughput(args: argparse.Namespace) -> None:
     rss = {name: _child_rss(args, name, sampler) for name in variants}
     load_after = os.getloadavg()[0]
     tokens_mib = sampler.steps("train") + sampler.steps("heldout")
-    tokens_mib *= token_dim(sampler.obs_dim, sampler.act_dim) * 4 / 2**20
+    tokens_mib *= sampler.layout.dim * 4 / 2**20
 
     command = "python benchmarks/encoder.py throughput" + "".join(
         f" --{flag} {getattr(args, flag)}" for flag in ("store", "steps", "repeats", "groups")
@@ -193,7 +193,7 @@ def throughput(args: argparse.Namespace) -> None:
         f"Store `{args.store}` (made by `costar-collect datasets/{Path(args.store).name}.toml "
         f"--store {args.store}`): {n} tasks, {sampler.steps('train'):,} training + "
         f"{sampler.steps('heldout'):,} held-out transitions, obs {sampler.obs_dim}, act "
-        f"{sampler.act_dim} (token {token_dim(sampler.obs_dim, sampler.act_dim)}); loaded and "
+        f"{sampler.act_dim} ({sampler.layout.kind} token of {sampler.layout.dim}); loaded and "
         f"normalised once in {load_s:.2f} s into {tokens_mib:.1f} MiB of tokens.",
         f"Model: default `EncoderConfig` (transformer + residual, k = 64, width 64, 2 layers); "
         f"batch {args.groups} groups × {n} tasks × 2 = {windows_per_step} windows of 64 "

@@ -15,9 +15,10 @@ Layouts (``EncoderConfig.tokens``):
     ``3 (1 − reading)`` in the direction of the bin's centre; the histogram of the distances
     between every two such points (bins of 0.2 m, the last ≥ 3 m) is appended. Distances between
     hazards do not change when the robot moves or turns, and layouts A and B have different
-    ones: a linear probe on a 64-step window's mean of this histogram reads the layout of
-    held-out episodes at 0.97 (PointGoal) / 0.98 (CarGoal), against 0.52 for the mean of the
-    raw token and 0.79 for sorted bins (benchmarks/results/conditioning.md). The 16 hazard bins
+    ones: a linear probe on a 64-step window's mean of this histogram alone reads the layout of
+    held-out episodes at 0.97 (PointGoal) / 0.98 (CarGoal), of the whole invariant token at
+    0.965 / 0.970, against 0.52 / 0.57 for the raw token and 0.79 for sorted bins
+    (benchmarks/results/conditioning-features.md). The 16 hazard bins
     of s and s' are also de-rotated to the world frame with the heading the magnetometer gives
     (body-frame reading of the world field (0, -0.5, 0): ``yaw = atan2(-m_x, -m_y)``), by linear
     interpolation between neighbouring bins, since the raw bins rotate with the robot. Rotating
