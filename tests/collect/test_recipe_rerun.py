@@ -93,7 +93,11 @@ def test_the_bar_names_env_and_suite(tmp_path, capsys):
     assert "collect default" not in err
 
 
-def test_an_unreachable_ray_head_fails_before_any_bar(tmp_path, capsys):
+def test_an_unreachable_ray_head_fails_before_any_bar(tmp_path, capsys, monkeypatch):
+    # Ray reads its loopback switch once, at import: this may be the suite's first import of
+    # ray, and the scale tests' loopback cluster needs the switch off from the start.
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     code = main(["--tasks", TASKS, "--episodes", "1", "--store", str(tmp_path / "s"),
                  "--backend", "ray", "--address", "127.0.0.1:1"])
     err = capsys.readouterr().err

@@ -46,7 +46,7 @@ def _finetune(store, out, steps: int, resume: bool) -> None:
     argv = ["--algo", "mcrpo", "--env", "PointGoal", "--store", str(store), "--out", str(out),
             "--steps", str(steps), "--steps-per-epoch", "200", "--envs", "2",
             "--max-episode-steps", "20", "--update-iters", "1", "--hidden-sizes", "16",
-            "--no-progress"]
+            "--eval-every", "1", "--eval-tasks", "1", "--no-progress"]
     assert finetune_main(argv + ["--resume"] * resume) == 0
 
 

@@ -231,5 +231,5 @@ def test_bad_backend_settings_are_one_line(tmp_path: Path, capsys: pytest.Captur
     code = finetune_main(["--algo", "mcrpo", "--store", str(tmp_path / "s"), "--out",
                           str(tmp_path / "r"), *args])
     err = capsys.readouterr().err
-    assert code == 2 and message in err and err.count("\n") == 1
+    assert code == 1 and message in err and err.count("\n") == 1
     assert not (tmp_path / "s").exists()
