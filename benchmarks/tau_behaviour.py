@@ -132,10 +132,12 @@ def _plot(path: Path, env: str, summaries: dict[tuple[str, str, int], dict]) -> 
     for (algo, rule, _seed), s in sorted(summaries.items()):
         ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
                 linestyle="-" if rule == "task" else "--", alpha=0.8, linewidth=1.2)
-    ax.plot(TAUS, TAUS, color="black", linewidth=0.8, label="cost = τ")
-    handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items()]
+    ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
+    algos = {a for a, _, _ in summaries}
+    rules = {r for _, r, _ in summaries}
+    handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items() if a in algos]
     handles += [plt.Line2D([], [], color="gray", linestyle=ls, label=f"constraint {r}")
-                for r, ls in (("task", "-"), ("pooled", "--"))]
+                for r, ls in (("task", "-"), ("pooled", "--")) if r in rules]
     handles.append(plt.Line2D([], [], color="black", linewidth=0.8, label="cost = τ"))
     ax.legend(handles=handles, fontsize=8)
     ax.set_xlabel("threshold τ of the evaluation task")
