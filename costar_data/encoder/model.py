@@ -190,14 +190,28 @@ class SafeTaskEncoder(nn.Module):
         mask = torch.as_tensor(mask, device=device).bool()
         if mask.shape != (batch, length):
             raise ValueError(f"mask: expected shape {(batch, length)}, got {tuple(mask.shape)}")
-        tokens = self.layout.derive(tokens)
+        tokens = self.prepare(tokens)
         if length < k:
             tokens = nn.functional.pad(tokens, (0, 0, k - length, 0))
             mask = nn.functional.pad(mask, (k - length, 0))
+        return self.encode_prepared(tokens, mask)
+
+    def prepare(self, raw: torch.Tensor) -> torch.Tensor:
+        """Raw tokens ``[..., raw_features]`` → the normalised derived tokens ``forward`` reads.
+
+        Token by token (no token's features depend on another's), so a rolling window can
+        prepare each transition once when it arrives: the online loop's ``WindowContext`` does,
+        instead of deriving all k tokens of every window at every step.
+        """
+        return normalise(self.layout.derive(raw), self.feature_mean, self.feature_std)
+
+    def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """z of windows of ``prepare``d tokens ``[B, k, F]`` with mask ``[B, k]`` (what ``encode``
+        ends with), in eval mode and without gradients."""
         training = self.training  # finetuning leaves the model in train mode; z must not drop out
         self.eval()
         try:
             with torch.no_grad():
-                return self(normalise(tokens, self.feature_mean, self.feature_std), mask)
+                return self(tokens, mask)
         finally:
             self.train(training)

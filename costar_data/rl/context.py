@@ -1,9 +1,12 @@
 """Online context for the policy: z from each env's current episode, or the task's τ.
 
 ``WindowContext`` (COSTAR) keeps, for each env of a vector env, a rolling window of its current
-episode's last k transitions (s, a, r, s', c, τ) as raw encoder tokens, left-padded and masked
-at the episode start exactly as the encoder's ``encode`` pads short windows, and cleared when the
-episode ends. All envs' windows go through the encoder in one batched call per step.
+episode's last k transitions (s, a, r, s', c, τ), left-padded and masked at the episode start
+exactly as the encoder's ``encode`` pads short windows, and cleared when the episode ends. Each
+transition is handed to the encoder raw once, when it arrives (``encoder.prepare`` derives and
+normalises its token features), and the window keeps the prepared tokens, so a step prepares N
+tokens instead of N·k; all envs' windows then go through the encoder in one batched call
+(``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone.
 
 The loop drives either one the same way, per step::
@@ -37,7 +40,9 @@ class Encoder(Protocol):
     obs_dim: int
     act_dim: int
 
-    def encode(self, windows: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor: ...
+    def prepare(self, raw: torch.Tensor) -> torch.Tensor: ...
+
+    def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor: ...
 
 
 class ThresholdContext:
@@ -87,8 +92,9 @@ class WindowContext:
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
-        self.tokens = np.zeros((num_envs, self.k, token_dim(self.obs_dim, self.act_dim)),
-                               np.float32)
+        width = encoder.prepare(torch.zeros(1, token_dim(self.obs_dim, self.act_dim))).shape[-1]
+        # prepared tokens (derived and normalised by the encoder, one transition at a time)
+        self.tokens = np.zeros((num_envs, self.k, width), np.float32)
         self.mask = np.zeros((num_envs, self.k), bool)
         self.calls = 0  # encoder calls so far (one per step, plus one per refresh)
         self._empty_z = self._encode_empty()
@@ -98,7 +104,7 @@ class WindowContext:
         previous = torch.backends.mha.get_fastpath_enabled()
         torch.backends.mha.set_fastpath_enabled(self.mha_fastpath)
         try:
-            return self.encoder.encode(tokens, mask)
+            return self.encoder.encode_prepared(tokens, mask)
         finally:
             torch.backends.mha.set_fastpath_enabled(previous)
 
@@ -119,13 +125,15 @@ class WindowContext:
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
-        """Append one transition per env (``[N, ...]`` arrays) and re-encode every window."""
+        """Append one transition per env (``[N, ...]`` arrays) and re-encode every window; only
+        the new transition is prepared (``encoder.prepare``), the window's others were when they
+        arrived."""
         row = token_matrix({"obs": obs, "action": action, "reward": reward,
                             "next_obs": next_obs, "cost": cost, "threshold": threshold},
                            self.obs_dim, self.act_dim, source="online context")
         self.tokens[:, :-1] = self.tokens[:, 1:]
         self.mask[:, :-1] = self.mask[:, 1:]
-        self.tokens[:, -1] = row.numpy()
+        self.tokens[:, -1] = self.encoder.prepare(row).numpy()
         self.mask[:, -1] = True
         self._z = self._encode()
 
@@ -141,7 +149,8 @@ class WindowContext:
         return self._z.clone()
 
     def refresh(self) -> None:
-        """Re-encode after the encoder's weights changed (finetune mode, each epoch)."""
+        """Re-encode after the encoder's weights changed (finetune mode, each epoch). Prepared
+        tokens stay valid: finetuning keeps the encoder's token statistics (its normaliser)."""
         self._empty_z = self._encode_empty()
         self._z = self._encode()
         empty = torch.from_numpy(~self.mask.any(axis=1))

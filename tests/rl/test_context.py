@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from costar_data.encoder.config import EncoderConfig
-from costar_data.encoder.features import token_dim
+from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.rl.context import ThresholdContext, WindowContext
 
@@ -31,7 +31,10 @@ class FakeEncoder:
         self.config = _Cfg(k)
         self.seen: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def encode(self, windows: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def prepare(self, raw: torch.Tensor) -> torch.Tensor:
+        return raw
+
+    def encode_prepared(self, windows: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         assert mask is not None and windows.shape[:2] == mask.shape
         self.seen.append((windows.numpy().copy(), mask.numpy().copy()))
         cost = windows[..., -2] * mask
@@ -150,10 +153,10 @@ def test_mha_fastpath_setting_gives_the_same_z(real_encoder):
 
 
 @pytest.mark.parametrize("env", ["PointGoal", "SwimmerVelocity"])
-def test_online_context_keeps_raw_tokens_and_the_encoder_derives_features(env):
-    # WindowContext stores raw tokens; an invariant-token encoder derives its features inside
-    # encode(), so the online z equals the encoder's z of the explicit raw window, and differs
-    # from a paper-token encoder's with the same weights.
+def test_online_context_has_the_encoder_prepare_each_transition_once(env):
+    # WindowContext hands each raw transition to the encoder once (prepare: the invariant
+    # features, normalised) and keeps the prepared tokens; the online z still equals the
+    # encoder's z of the explicit raw window, and the features are the encoder's derived ones.
     obs_dim, act_dim = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}[env]
     cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
                         residual_hidden=8)
@@ -161,7 +164,7 @@ def test_online_context_keeps_raw_tokens_and_the_encoder_derives_features(env):
     encoder = SafeTaskEncoder(cfg, obs_dim, act_dim, env=env).eval()
     ctx = WindowContext(2, encoder)
     ctx.begin(np.full(2, 25.0))
-    assert ctx.tokens.shape[-1] == token_dim(obs_dim, act_dim)
+    assert ctx.tokens.shape[-1] == encoder.features != token_dim(obs_dim, act_dim)
     rng = np.random.default_rng(4)
     steps = []
     for _ in range(10):
@@ -172,7 +175,5 @@ def test_online_context_keeps_raw_tokens_and_the_encoder_derives_features(env):
         ctx.observe(**step)
     window = {key: np.stack([s[key] for s in steps[-8:]], axis=1) for key in steps[0]}
     torch.testing.assert_close(ctx.value(), encoder.encode(window), rtol=1e-4, atol=1e-5)
-    raw = torch.as_tensor(ctx.tokens)
-    derived = encoder.layout.derive(raw)
-    assert derived.shape[-1] == encoder.features
-    assert not (derived.shape == raw.shape and torch.equal(derived, raw))  # features were derived
+    last = token_matrix({key: value[:, -1] for key, value in window.items()}, obs_dim, act_dim)
+    torch.testing.assert_close(torch.as_tensor(ctx.tokens[:, -1]), encoder.prepare(last))
