@@ -62,8 +62,8 @@ LIDAR_BINS = 16
 LIDAR_RANGE = 3.0  # m, the pseudo-lidar's max distance
 PAIR_BIN = 0.2  # m, width of the inter-hazard distance histogram's bins
 PAIR_BINS = 16  # [0, 0.2), ..., [2.8, 3.0), [3.0, ∞)
-_BIN_ANGLES = (torch.arange(LIDAR_BINS, dtype=torch.float32) + 0.5) * (2 * math.pi / LIDAR_BINS)
-_UPPER = torch.triu(torch.ones(LIDAR_BINS, LIDAR_BINS, dtype=torch.bool), diagonal=1)
+_PAIR_I, _PAIR_J = torch.triu_indices(LIDAR_BINS, LIDAR_BINS, offset=1)  # the 120 bin pairs i < j
+_PAIR_COS = torch.cos((_PAIR_J - _PAIR_I).float() * (2 * math.pi / LIDAR_BINS))  # bin centres' gap
 
 # Velocity envs: observation columns of the velocity the limit applies to, and the base limit.
 VELOCITY_COLUMNS = {"SwimmerVelocity": (3,), "HumanoidVelocity": (22, 23)}
@@ -99,21 +99,23 @@ def world_frame_bins(bins: torch.Tensor, magnetometer: torch.Tensor) -> torch.Te
 def pair_distance_histogram(bins: torch.Tensor) -> torch.Tensor:
     """Lidar bins ``[..., 16]`` → ``[..., PAIR_BINS]`` counts of distances between detections.
 
-    Every bin that reads > 0 stands for a point at distance ``3 (1 − reading)`` along its
-    centre direction; distances between two such points fall in bins of ``PAIR_BIN`` metres.
+    Every bin that reads > 0 stands for a point at distance ``d = 3 (1 − reading)`` along its
+    centre direction; the distance between the points of bins i < j (law of cosines,
+    ``d_i² + d_j² − 2 d_i d_j cos(θ_i − θ_j)``) falls in a bin of ``PAIR_BIN`` metres. The 120
+    pairs are gathered once per call, not formed as a 16 × 16 grid of vectors: this runs on
+    every token of every window of every online step.
     """
-    distance = LIDAR_RANGE * (1 - bins)
-    angles = _BIN_ANGLES.to(bins.device, bins.dtype)
-    points = torch.stack([distance * torch.cos(angles), distance * torch.sin(angles)], dim=-1)
-    gaps = torch.linalg.vector_norm(points[..., :, None, :] - points[..., None, :, :], dim=-1)
-    seen = bins > 0
-    valid = seen[..., :, None] & seen[..., None, :] & _UPPER.to(bins.device)
-    index = torch.clamp(torch.floor(gaps / PAIR_BIN), 0, PAIR_BINS - 1).long()
     lead = bins.shape[:-1]
-    counts = torch.zeros(*lead, PAIR_BINS, dtype=bins.dtype, device=bins.device)
-    counts = counts.reshape(-1, PAIR_BINS)
-    counts.scatter_add_(1, index.reshape(counts.shape[0], -1),
-                        valid.reshape(counts.shape[0], -1).to(bins.dtype))
+    distance = (LIDAR_RANGE * (1 - bins)).reshape(-1, LIDAR_BINS)
+    first = torch.index_select(distance, 1, _PAIR_I.to(bins.device))
+    second = torch.index_select(distance, 1, _PAIR_J.to(bins.device))
+    cosine = _PAIR_COS.to(bins.device, bins.dtype)
+    squared = first * first + second * second - 2 * first * second * cosine
+    index = torch.clamp(torch.sqrt(torch.clamp(squared, min=0)) * (1 / PAIR_BIN),
+                        max=PAIR_BINS - 1).long()
+    valid = (torch.maximum(first, second) < LIDAR_RANGE).to(bins.dtype)  # both bins see a point
+    counts = torch.zeros(distance.shape[0], PAIR_BINS, dtype=bins.dtype, device=bins.device)
+    counts.scatter_add_(1, index, valid)
     return counts.reshape(*lead, PAIR_BINS)
 
 
@@ -192,13 +194,16 @@ class TokenLayout:
         o, a = self.obs_dim, self.act_dim
         next_start = o + a + 1
         if self.env in GOAL_ENVS:
+            hazards = [slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
+                       for start in (0, next_start)]  # of s, then s'
+            headings = [slice(start + MAGNETOMETER.start, start + MAGNETOMETER.stop)
+                        for start in (0, next_start)]
+            world = world_frame_bins(torch.stack([raw[..., h] for h in hazards]),
+                                     torch.stack([raw[..., m] for m in headings]))
             out = raw.clone()
-            for start in (0, next_start):  # s, then s'
-                hazards = slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
-                magnetometer = raw[..., start + MAGNETOMETER.start:start + MAGNETOMETER.stop]
-                out[..., hazards] = world_frame_bins(raw[..., hazards], magnetometer)
-            after = raw[..., next_start + HAZARD_LIDAR.start:next_start + HAZARD_LIDAR.stop]
-            pairs = pair_distance_histogram(after)
+            for side, columns in enumerate(hazards):
+                out[..., columns] = world[side]
+            pairs = pair_distance_histogram(raw[..., hazards[1]])
             return torch.cat([out[..., :-2], pairs, raw[..., -2:]], dim=-1)
         columns = VELOCITY_COLUMNS[str(self.env)]
         now = raw[..., list(columns)]
