@@ -30,10 +30,11 @@
 ``features``: the token features without an encoder: the same probe on each window's mean
 derived token, paper vs invariant layout (what a linear embedding + mean pool can read at once).
 
-``cost``: the same default encoder with paper vs invariant tokens, side by side in one process,
-turns interleaved: pretraining steps/s (``sample_pairs`` + ``contrastive_step``; ours also with
-constraint labels) and the online ``WindowContext.observe`` per step (8 envs), medians of
-repeats. The lead's ``behaviour`` subcommand (RL runs) belongs here too.
+``cost``: the same default encoder with paper vs invariant tokens (both with constraint labels,
+so batches have one shape and only the features differ), side by side in one process, turns
+interleaved: pretraining steps/s (``sample_pairs`` + ``contrastive_step``) and the online
+``WindowContext.observe`` per step (8 envs), medians of repeats. The lead's ``behaviour``
+subcommand (RL runs) belongs here too.
 """
 
 from __future__ import annotations
@@ -292,7 +293,7 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
             for variant in ("ours", "paper"):
                 medians = [float(np.median(rows[key]["latency"][schedule])) for key in rows
                            if key.startswith(f"{env}/{variant}/")]
-                cells.append(", ".join(f"{m:.0f}" for m in medians) or "-")
+                cells.append(", ".join(f"{m:g}" for m in medians) or "-")
             lines.append(f"| {env} | {schedule} | {cells[0]} | {cells[1]} |")
     if any(key.startswith("train/") for key in rows):
         lines += ["", "## Train suite (PointGoal, 8 τ, A>B@500): the pretraining run's held-out "
@@ -360,7 +361,7 @@ def cost(args: argparse.Namespace) -> None:
     for env in args.envs:
         store = _store(root, env, "multi", 0, args.episodes)
         setups = {}
-        for variant, tokens, labels in (("paper", "paper", "task"),
+        for variant, tokens, labels in (("paper", "paper", "constraint"),
                                         ("ours", "invariant", "constraint")):
             _, sampler = store_sampler(open_store(store), 64, 0.25, 0, tokens=tokens,
                                        labels=labels)
