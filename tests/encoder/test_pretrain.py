@@ -42,7 +42,9 @@ def test_loss_falls_and_heldout_accuracy_rises_well_above_chance(trained: Pretra
     assert last < 0.5 * first
     final = trained.final
     assert final.chance == 0.25 and final.accuracy >= 0.65  # 0.76-0.84 over seeds 0-2
-    assert final.mi_bound > 0.3 * final.log_n
+    # Constraint labels (the default) split each A>B@500 task into its A and B halves on
+    # purpose, so the MI bound that measures what training optimises is the label-level one.
+    assert final.label_mi_bound > 0.3 * final.label_log_n
     assert final.ambiguous == 0  # train-suite tasks differ in τ over every span
     assert [r["heldout_accuracy"] != "" for r in rows].count(True) == 2
 
