@@ -4,6 +4,7 @@
     python benchmarks/conditioning.py probe --envs PointGoal --seeds 0
     python benchmarks/conditioning.py features           # writes conditioning-features.md
     python benchmarks/conditioning.py cost               # writes conditioning-cost.md
+    python benchmarks/conditioning.py behaviour          # benchmarks/tau_behaviour.py: cost vs τ
 
 ``probe``, per env (PointGoal, CarGoal, SwimmerVelocity) and per encoder variant:
 
@@ -405,7 +406,13 @@ def cost(args: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    if sys.argv[1:2] == ["behaviour"]:  # cost against τ of trained policies: its own script
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from tau_behaviour import main as behaviour
+        sys.exit(behaviour(sys.argv[2:]))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     epilog="behaviour: does cost follow τ? see "
+                                     "benchmarks/tau_behaviour.py --help (same flags)")
     commands = parser.add_subparsers(dest="command", required=True)
     for name, help_text in (("probe", "current-constraint probe, switch latency, train suite"),
                             ("features", "linear probe on window-mean tokens, no encoder"),
