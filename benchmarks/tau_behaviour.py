@@ -201,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "pretrain one on the env's train suite)")
     p.add_argument("--out", type=Path, default=Path("runs/tau-behaviour"), help="runs root")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--report-only", action="store_true",
+                   help="train nothing: evaluate and report the runs that have finished")
     return p
 
 
@@ -208,12 +210,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     root = args.out / args.env
     root.mkdir(parents=True, exist_ok=True)
-    encoder = _encoder(args, root) if "costar" in args.algos else None
+    encoder = _encoder(args, root) if "costar" in args.algos and not args.report_only else None
     summaries = {}
     distance = RLConfig().distance
     for seed in args.seeds:
         for algo in args.algos:
             for rule in args.rules:
+                run = root / f"{algo}-{rule}-s{seed}"
+                if args.report_only and not _finished(run):
+                    print(f"skipped {run}: not finished (run without --report-only to train)")
+                    continue
                 run = _train(args, root, algo, rule, seed, encoder if algo == "costar" else None)
                 summaries[(algo, rule, seed)] = _summary(_evaluate(args, run), distance)
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
