@@ -21,7 +21,9 @@ from typing import Any
 
 import torch
 
-FORMAT = "costar-run/1"
+# 2: per-task constraint state (RecentEpisodes by task, one CUP multiplier per task, CRPO sample
+# counts) and RLConfig's center_cost_adv; a costar-run/1 run cannot be resumed or evaluated.
+FORMAT = "costar-run/2"
 CHECKPOINT_NAME = "checkpoint.pt"
 PENDING_NAME = "pending.json"
 
@@ -57,8 +59,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     except Exception as error:  # torch raises many kinds on damaged bytes
         reason = type(error).__name__
         raise RunCheckpointError(f"{path}: damaged run checkpoint ({reason})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise RunCheckpointError(f"{path}: not a {FORMAT} checkpoint")
+    found = payload.get("format") if isinstance(payload, dict) else None
+    if found != FORMAT:
+        raise RunCheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r}; "
+                                 f"costar-run/1 runs predate per-task constraints: train again)")
     return payload
 
 

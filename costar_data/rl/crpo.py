@@ -26,6 +26,7 @@ import torch
 
 from costar_data.rl.batch import Batch
 from costar_data.rl.config import RLConfig
+from costar_data.rl.episodes import mean_known
 from costar_data.rl.natural_gradient import natural_gradient_step
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.value_fit import critic_optimizer, fit_critics
@@ -44,16 +45,9 @@ def violating_tasks(cost_excess: np.ndarray, distance: float) -> torch.Tensor:
     return torch.nan_to_num(excess, nan=-np.inf) > distance
 
 
-def mean_known(cost_excess: np.ndarray) -> float:
-    """Mean excess over the tasks that have finished episodes (NaN if none has), for the logs."""
-    known = np.asarray(cost_excess, np.float64)
-    known = known[np.isfinite(known)]
-    return float(known.mean()) if known.size else float("nan")
-
-
-def crpo_advantage(batch: Batch, violating: torch.Tensor) -> torch.Tensor:
-    """Per sample ``A_r`` where its task is within bound, else ``-A_c`` (scaled, see module)."""
-    cost_rows = batch.per_sample(violating)
+def crpo_advantage(batch: Batch, cost_rows: torch.Tensor) -> torch.Tensor:
+    """Per sample ``A_r`` where its task is within bound, else (``cost_rows``) ``-A_c``, scaled
+    as the module says."""
     if not bool(cost_rows.any()):
         return batch.adv_r
     cost_adv = batch.adv_c[cost_rows]
@@ -83,8 +77,9 @@ class CRPO:
         """
         cfg = self.cfg
         violating = violating_tasks(cost_excess, cfg.distance)
-        adv = crpo_advantage(batch, violating)
-        on_cost = int(batch.per_sample(violating).sum())
+        cost_rows = batch.per_sample(violating)
+        adv = crpo_advantage(batch, cost_rows)
+        on_cost = int(cost_rows.sum())
         self.cost_samples += on_cost
         self.reward_samples += len(batch) - on_cost
         step = natural_gradient_step(

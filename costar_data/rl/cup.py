@@ -23,7 +23,7 @@ from torch.distributions import Normal, kl_divergence
 
 from costar_data.rl.batch import Batch
 from costar_data.rl.config import RLConfig
-from costar_data.rl.crpo import mean_known
+from costar_data.rl.episodes import mean_known
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.value_fit import clip_per_module, critic_losses, parameter_groups
 

@@ -114,6 +114,14 @@ class EpisodeRecorder:
         return out
 
 
+def mean_known(cost_excess: np.ndarray) -> float:
+    """Mean of a ``cost_excess`` vector over the tasks that have finished episodes (NaN if none
+    has), for the logs."""
+    known = np.asarray(cost_excess, np.float64)
+    known = known[np.isfinite(known)]
+    return float(known.mean()) if known.size else float("nan")
+
+
 class RecentEpisodes:
     """Recent finished episodes: the last ``window`` of all tasks (OmniSafe's Metrics/EpCost
     window, the pooled decision and the progress summary) and the last ``task_window`` of each

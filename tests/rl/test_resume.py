@@ -131,3 +131,14 @@ def test_discard_refuses_a_segment_a_live_writer_holds(tmp_path):
         with pytest.raises(RunCheckpointError, match="live run"):
             discard_unfinished(tmp_path, set())
         assert live.partial_path.exists()
+
+
+def test_a_run_checkpoint_from_before_per_task_constraints_is_refused_in_one_line(tmp_path):
+    import torch
+
+    from costar_data.rl.checkpoint import RunCheckpointError, load_checkpoint
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"format": "costar-run/1", "recent": []}, path)
+    with pytest.raises(RunCheckpointError, match=r"format 'costar-run/1'.*train again") as info:
+        load_checkpoint(path)
+    assert "\n" not in str(info.value)
