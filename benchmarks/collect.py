@@ -32,8 +32,8 @@ TASKS = ("PointGoal:A>B@500:tau=20", "PointGoal:A>B@500:tau=25")
 def _bare(episodes: int) -> int:
     """The same env and policy stepping, nothing buffered or stored."""
     import costar_data.envs  # noqa: F401
-    from costar_data.collect.collector import episode_seed
     from costar_data.collect.policies import make_policy
+    from costar_data.collect.worker import episode_seed
     from costar_data.tasks import TaskSpec
 
     env = gymnasium.make("costar/PointGoal-v0")

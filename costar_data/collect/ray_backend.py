@@ -18,13 +18,13 @@ from dataclasses import replace
 from typing import Any
 
 from costar_data.cluster import connect, first_line, import_ray, is_private
-from costar_data.collect.collector import (
+from costar_data.collect.recipe import Recipe
+from costar_data.collect.worker import (
     EpisodeResult,
     WorkersLostError,
     collect_jobs,
     worker_shares,
 )
-from costar_data.collect.recipe import Recipe
 from costar_data.store import Store
 
 # Seconds cancelled workers get to close their segments before a private instance shuts down.

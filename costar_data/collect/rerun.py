@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import gymnasium
 import numpy as np
 
-from costar_data.collect.collector import episode_seed
 from costar_data.collect.recipe import Recipe
+from costar_data.collect.worker import episode_seed
 from costar_data.envs import env_id
 from costar_data.store import Store
 from costar_data.store.catalog import SEGMENTS_DIR, SegmentEntry

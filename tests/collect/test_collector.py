@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from costar_data.collect import Recipe, collect_all
-from costar_data.collect.collector import episode_seed, jobs_for
 from costar_data.collect.policies import make_policy
+from costar_data.collect.worker import episode_seed, jobs_for
 from costar_data.store import Store
 
 TASKS = ("PointGoal:A>B@500:tau=20", "PointGoal:B:tau=25")

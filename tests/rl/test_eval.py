@@ -85,7 +85,7 @@ def test_cli_reports_bad_runs(tmp_path, capsys):
 
 
 def _collect_episode(policy, env, seed: int, observe: bool) -> tuple[float, float]:
-    # the collector's loop (collect/collector.py run_episode), plus the observe() hook
+    # the collector's loop (collect/worker.py run_episode), plus the observe() hook
     obs, _ = env.reset(seed=seed)
     policy.reset(np.random.default_rng(seed))
     ret = cost = 0.0
