@@ -1,6 +1,7 @@
 """Child of benchmarks/update.py: one CUP or CRPO update of a synthetic PointGoal-sized epoch,
 timed, with whichever costar_data is on PYTHONPATH (the current tree or an older commit, whose
-``Batch`` has no ``task`` and whose ``update`` takes one pooled excess)."""
+``Batch`` has no ``task`` and whose ``update`` takes one pooled excess, and, before the rl/
+subpackages, whose modules sat directly in ``costar_data.rl``)."""
 
 import json
 import resource
@@ -11,11 +12,17 @@ from dataclasses import fields
 import numpy as np
 import torch
 
-from costar_data.rl.batch import Batch, standardize
 from costar_data.rl.config import RLConfig
-from costar_data.rl.crpo import CRPO
-from costar_data.rl.cup import CUP
 from costar_data.rl.networks import ActorCritic
+
+try:
+    from costar_data.rl.algos.batch import Batch, standardize
+    from costar_data.rl.algos.crpo import CRPO
+    from costar_data.rl.algos.cup import CUP
+except ModuleNotFoundError:  # a base commit from before the rl/ subpackages
+    from costar_data.rl.batch import Batch, standardize
+    from costar_data.rl.crpo import CRPO
+    from costar_data.rl.cup import CUP
 
 torch.set_num_threads(1)
 algo_name, n = sys.argv[1], int(sys.argv[2])

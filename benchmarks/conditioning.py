@@ -59,7 +59,7 @@ from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step
 from costar_data.encoder.data import open_store, store_sampler
 from costar_data.encoder.features import token_matrix
 from costar_data.encoder.tokens import TokenLayout
-from costar_data.rl.context import WindowContext
+from costar_data.rl.rollout.context import WindowContext
 from costar_data.store import Store
 from costar_data.tasks import TaskSpec
 

@@ -101,7 +101,7 @@ def _encoder_calls(envs: int, repeats: int) -> list[dict]:
     import torch
 
     from costar_data.encoder import EncoderConfig, SafeTaskEncoder
-    from costar_data.rl.context import WindowContext
+    from costar_data.rl.rollout.context import WindowContext
 
     torch.set_num_threads(1)
     rows = []

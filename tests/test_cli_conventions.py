@@ -16,7 +16,8 @@ import pytest
 
 from costar_data.collect import cli as collect_cli
 from costar_data.encoder import cli as encoder_cli
-from costar_data.rl import eval_cli, finetune_cli
+from costar_data.rl import cli as finetune_cli
+from costar_data.rl.evaluation import cli as eval_cli
 from costar_data.store import cli as store_cli
 
 REPO = Path(__file__).resolve().parents[1]
@@ -163,8 +164,8 @@ def test_readme_examples_write_only_under_ignored_paths():
 
 def test_every_console_script_answers_help():
     for module in ("costar_data.store.cli", "costar_data.collect.cli",
-                   "costar_data.encoder.cli", "costar_data.rl.finetune_cli",
-                   "costar_data.rl.eval_cli"):
+                   "costar_data.encoder.cli", "costar_data.rl.cli",
+                   "costar_data.rl.evaluation.cli"):
         done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
                               text=True, timeout=120)
         assert done.returncode == 0 and done.stdout.startswith("usage: ")

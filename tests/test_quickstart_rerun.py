@@ -9,8 +9,8 @@ from pathlib import Path
 
 from costar_data.collect.cli import main as collect
 from costar_data.encoder.cli import main as pretrain
-from costar_data.rl.eval_cli import main as evaluate
-from costar_data.rl.finetune_cli import main as finetune
+from costar_data.rl.cli import main as finetune
+from costar_data.rl.evaluation.cli import main as evaluate
 from costar_data.store.cli import main as data
 
 ENCODER = ["--window", "8", "--width", "16", "--heads", "2", "--layers", "1", "--ff-width", "32",

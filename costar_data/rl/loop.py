@@ -1,7 +1,7 @@
 """The online loop behind ``costar-finetune``, top to bottom.
 
 config → store, tasks → encoder and context → policy and algorithm → (resume) → rollout
-workers (this process, or Ray actors: ``rl.rollouts``) → per epoch: the workers open their
+workers (this process, or Ray actors: ``rl.rollout.backends``) → per epoch: the workers open their
 segments (recorded as pending) and roll out with the current weights, writing every finished
 episode → update the policy (CRPO or CUP) → finetune the encoder (finetune mode) → CSV /
 TensorBoard → checkpoint.
@@ -26,7 +26,20 @@ import torch
 
 from costar_data.cluster import import_ray, is_private
 from costar_data.encoder import load as load_encoder
-from costar_data.rl.checkpoint import (
+from costar_data.rl.algos.crpo import CRPO
+from costar_data.rl.algos.cup import CUP
+from costar_data.rl.config import RLConfig, option
+from costar_data.rl.episodes import RecentEpisodes
+from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_curve_point
+from costar_data.rl.finetune import EncoderFinetuner
+from costar_data.rl.networks import ActorCritic
+from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
+from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
+from costar_data.rl.rollout.runner import TIMING_BUCKETS
+from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
+from costar_data.rl.rollout.worker import WorkerSpec, split_envs
+from costar_data.rl.run.checkpoint import (
     CHECKPOINT_NAME,
     RunCheckpointError,
     discard_unfinished,
@@ -34,20 +47,7 @@ from costar_data.rl.checkpoint import (
     mark_pending,
     save_checkpoint,
 )
-from costar_data.rl.config import RLConfig, option
-from costar_data.rl.context import ThresholdContext, WindowContext
-from costar_data.rl.crpo import CRPO
-from costar_data.rl.cup import CUP
-from costar_data.rl.episodes import RecentEpisodes
-from costar_data.rl.eval_curve import EVAL_COLUMNS, curve_tasks, evaluate_curve_point
-from costar_data.rl.finetune import EncoderFinetuner
-from costar_data.rl.networks import ActorCritic
-from costar_data.rl.ray_rollouts import RayRollouts, RolloutWorkerLostError
-from costar_data.rl.rollout_worker import WorkerSpec, split_envs
-from costar_data.rl.rollouts import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.run_log import Progress, RunLog
-from costar_data.rl.runner import TIMING_BUCKETS
-from costar_data.rl.vec_env import VECTOR_MODES, make_vector_env
+from costar_data.rl.run.log import Progress, RunLog
 from costar_data.store import Store
 from costar_data.tasks import ENVS, resolve_tasks
 

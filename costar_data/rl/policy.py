@@ -18,10 +18,10 @@ import torch
 
 from costar_data.encoder import SafeTaskEncoder
 from costar_data.encoder import load as load_encoder
-from costar_data.rl.checkpoint import CHECKPOINT_NAME, RunCheckpointError, load_checkpoint
-from costar_data.rl.context import ThresholdContext, WindowContext
 from costar_data.rl.loop import LoopConfig, config_from_dict
 from costar_data.rl.networks import ActorCritic
+from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, RunCheckpointError, load_checkpoint
 
 
 @dataclass

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from costar_data.rl.batch import Batch, standardize
+from costar_data.rl.algos.batch import Batch, standardize
 from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic
 

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from costar_data.rl.finetune_cli import main
+from costar_data.rl.cli import main
 
 SMALL = ["--envs", "2", "--no-progress", "--max-episode-steps", "50", "--steps-per-epoch", "400",
          "--update-iters", "1", "--hidden-sizes", "16"]
@@ -72,7 +72,7 @@ def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):
     out = tmp_path / "run"
     argv = ["--store", str(tmp_path / "store"), "--out", str(out), "--algo", "mcrpo",
             "--steps", "40000", *SMALL]
-    proc = subprocess.Popen([sys.executable, "-m", "costar_data.rl.finetune_cli", *argv],
+    proc = subprocess.Popen([sys.executable, "-m", "costar_data.rl.cli", *argv],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         for _ in range(1200):  # until the first epoch's checkpoint is there (or it died)
@@ -96,7 +96,7 @@ def test_ctrl_c_before_the_first_epoch_says_there_is_nothing_to_resume(tmp_path,
     def interrupted(cfg):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("costar_data.rl.finetune_cli.train", interrupted)
+    monkeypatch.setattr("costar_data.rl.cli.train", interrupted)
     code, _, err = _run(capsys, "--store", tmp_path / "s", "--out", tmp_path / "r",
                         "--algo", "mcrpo", *SMALL)
     (line,) = err.splitlines()

@@ -13,11 +13,11 @@ import torch
 import costar_data.rl.loop as loop_module
 from costar_data.collect import Recipe, collect_all
 from costar_data.encoder import load
-from costar_data.rl.checkpoint import RunCheckpointError, load_checkpoint
+from costar_data.rl.cli import main as finetune_main
 from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune import EncoderFinetuner
-from costar_data.rl.finetune_cli import main as finetune_main
 from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.store import Store
 from costar_data.store.verify import verify_store
 
@@ -128,7 +128,7 @@ def test_cli_runs_and_reports_bad_input(tmp_path, capsys):
 
 
 def test_console_script_help():
-    out = subprocess.run([sys.executable, "-m", "costar_data.rl.finetune_cli", "--help"],
+    out = subprocess.run([sys.executable, "-m", "costar_data.rl.cli", "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "--encoder-mode" in out and "--target-kl" in out and "OnCRPO.yaml" in out
 

@@ -11,7 +11,7 @@ import pytest
 
 from costar_data.encoder import EncoderConfig, PretrainConfig, pretrain
 from costar_data.rl.config import RLConfig
-from costar_data.rl.eval_cli import main as eval_main
+from costar_data.rl.evaluation.cli import main as eval_main
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.store import Store
 from costar_data.store.verify import verify_store

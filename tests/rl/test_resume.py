@@ -14,15 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from costar_data.rl.checkpoint import (
+from costar_data.rl.config import RLConfig
+from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.run.checkpoint import (
     PENDING_NAME,
     RunCheckpointError,
     discard_unfinished,
     load_checkpoint,
     mark_pending,
 )
-from costar_data.rl.config import RLConfig
-from costar_data.rl.loop import LoopConfig, train
 from costar_data.store import EpisodeData, Store
 
 EPOCH = 2000  # 2 envs × 1000 steps, 50-step episodes: 40 episodes per epoch
@@ -136,7 +136,7 @@ def test_discard_refuses_a_segment_a_live_writer_holds(tmp_path):
 def test_a_run_checkpoint_from_before_per_task_constraints_is_refused_in_one_line(tmp_path):
     import torch
 
-    from costar_data.rl.checkpoint import RunCheckpointError, load_checkpoint
+    from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
     path = tmp_path / "checkpoint.pt"
     torch.save({"format": "costar-run/1", "recent": []}, path)
     with pytest.raises(RunCheckpointError, match=r"format 'costar-run/1'.*train again") as info:

@@ -21,13 +21,13 @@ import pytest
 import torch
 
 from costar_data.encoder import load
-from costar_data.rl.checkpoint import PENDING_NAME, load_checkpoint
+from costar_data.rl.cli import main as finetune_main
 from costar_data.rl.config import RLConfig
-from costar_data.rl.finetune_cli import main as finetune_main
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.ray_rollouts import RolloutWorkerLostError, _RolloutActor
-from costar_data.rl.rollout_worker import WorkerEpoch, WorkerSpec, split_envs
+from costar_data.rl.rollout.ray_backend import RolloutWorkerLostError, _RolloutActor
+from costar_data.rl.rollout.worker import WorkerEpoch, WorkerSpec, split_envs
+from costar_data.rl.run.checkpoint import PENDING_NAME, load_checkpoint
 from costar_data.store import Store
 from costar_data.store.recovery import partial_in_use
 from costar_data.store.verify import verify_store
@@ -206,7 +206,7 @@ def test_a_local_run_resumes_on_ray_workers(ray_cluster: LocalRay, tmp_path: Pat
 
 
 def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "costar_data.rl.finetune_cli", *args],
+    return subprocess.run([sys.executable, "-m", "costar_data.rl.cli", *args],
                           capture_output=True, text=True, timeout=300, env=env)
 
 

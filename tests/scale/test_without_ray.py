@@ -12,7 +12,7 @@ import pytest
 
 @pytest.mark.parametrize(("module", "args", "status"), [
     ("costar_data.collect.cli", ["--quiet"], 1),
-    ("costar_data.rl.finetune_cli", ["--algo", "mcrpo", "--out", "{tmp}/r"], 1),
+    ("costar_data.rl.cli", ["--algo", "mcrpo", "--out", "{tmp}/r"], 1),
 ])
 def test_ray_backend_without_ray_fails_in_one_line(tmp_path: Path, module: str,
                                                    args: list[str], status: int) -> None:

@@ -1,0 +1,113 @@
+"""CRPO (Xu, Liang & Lan 2021): constraint-rectified policy optimisation, one constraint per task.
+
+Every task id of the suite is its own constraint "recent episodic cost ≤ τ + η". Per sample, the
+surrogate takes the reward advantage ``A_r`` if the sample's task is within that bound and the
+negated cost advantage ``-A_c`` if it is not, so one natural-gradient step raises reward on the
+tasks that have room and lowers cost on the tasks that violate: only a policy whose cost depends
+on τ (through its input, τ or z) can satisfy every task. A task with no finished episode yet
+takes the reward objective, as OmniSafe ``OnCRPO``'s first epoch does (``Jc`` is 0 there). With
+one task this is OmniSafe's switch (``Jc <= cost_limit + distance`` → reward); the ``pooled``
+ablation (``RLConfig.constraint``) feeds every task the mean excess over all tasks, which is the
+rule a single pooled switch gives. Critics are fitted by MSE after the policy step, as in
+OmniSafe's ``NaturalPG._update``.
+
+Scales: ``A_r`` is standardised and ``A_c`` only centred (OmniSafe's buffer). A step on one
+objective alone is invariant to the advantage's scale (the step is normalised to the KL limit,
+the line search compares signs); when samples mix both, ``-A_c`` is divided by its standard
+deviation over the cost samples so that neither objective outweighs the other by its units.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from costar_data.rl.algos.batch import Batch
+from costar_data.rl.algos.natural_gradient import natural_gradient_step
+from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics
+from costar_data.rl.config import RLConfig
+from costar_data.rl.episodes import mean_known
+from costar_data.rl.networks import ActorCritic, GaussianActor
+
+
+def surrogate_loss(actor: GaussianActor, batch: Batch, adv: torch.Tensor) -> torch.Tensor:
+    """Importance-weighted policy-gradient loss ``-E[π/π_old · adv]`` (to be minimised)."""
+    logp = GaussianActor.log_prob(actor(batch.x), batch.action)
+    return -(torch.exp(logp - batch.logp) * adv).mean()
+
+
+def violating_tasks(cost_excess: np.ndarray, distance: float) -> torch.Tensor:
+    """Per task, whether it takes the cost step: recent mean(cost − τ) > η (NaN: no episode yet,
+    reward step)."""
+    excess = torch.as_tensor(np.asarray(cost_excess, np.float64))
+    return torch.nan_to_num(excess, nan=-np.inf) > distance
+
+
+def crpo_advantage(batch: Batch, cost_rows: torch.Tensor) -> torch.Tensor:
+    """Per sample ``A_r`` where its task is within bound, else (``cost_rows``) ``-A_c``, scaled
+    as the module says."""
+    if not bool(cost_rows.any()):
+        return batch.adv_r
+    cost_adv = batch.adv_c[cost_rows]
+    scale = cost_adv.std(unbiased=False) + 1e-8 if cost_adv.numel() > 1 else 1.0
+    return torch.where(cost_rows, -batch.adv_c / scale, batch.adv_r)
+
+
+class CRPO:
+    """CRPO update on an ``ActorCritic``; the loop calls ``update`` once per epoch."""
+
+    def __init__(self, ac: ActorCritic, cfg: RLConfig, seed: int = 0) -> None:
+        self.ac, self.cfg = ac, cfg
+        self.critic_opt = critic_optimizer(ac, cfg.critic_lr, cfg.critic_norm_coef)
+        self.generator = torch.Generator().manual_seed(seed)
+        # samples stepped on reward / on cost, summed over epochs (OmniSafe's Misc/RewUpdate and
+        # Misc/CostUpdate count epochs; with per-task decisions an epoch holds both)
+        self.reward_samples = 0
+        self.cost_samples = 0
+
+    def update(self, batch: Batch, cost_excess: np.ndarray) -> dict[str, float]:
+        """One CRPO epoch: a natural-gradient step on the per-sample objectives, then the critics.
+
+        Args:
+            batch: the epoch's rollout; ``batch.task`` indexes ``cost_excess``.
+            cost_excess: per task of the suite, the recent mean of (episode cost − its τ)
+                (``RecentEpisodes.cost_excess``; NaN for a task with no finished episode).
+        """
+        cfg = self.cfg
+        violating = violating_tasks(cost_excess, cfg.distance)
+        cost_rows = batch.per_sample(violating)
+        adv = crpo_advantage(batch, cost_rows)
+        on_cost = int(cost_rows.sum())
+        self.cost_samples += on_cost
+        self.reward_samples += len(batch) - on_cost
+        step = natural_gradient_step(
+            self.ac.actor, batch.x, lambda: surrogate_loss(self.ac.actor, batch, adv),
+            cfg.target_kl, cfg.cg_iters, cfg.cg_damping,
+            cfg.line_search_steps, cfg.line_search_decay, cfg.fvp_every,
+        )
+        stats = fit_critics(self.ac, self.critic_opt, batch, cfg.update_iters, cfg.batch_size,
+                            cfg.max_grad_norm, self.generator)
+        stats.update({
+            "charts/cost_step_fraction": on_cost / max(len(batch), 1),
+            "charts/violating_tasks": float(violating.sum()),
+            "charts/cost_excess": mean_known(cost_excess),
+            "losses/policy_before": step.loss_before,
+            "losses/policy_after": step.loss_after,
+            "losses/approx_kl": step.kl,
+            "charts/step_accepted": float(step.accepted),
+            "charts/backtracks": float(step.backtracks),
+            "charts/policy_std": float(self.ac.actor.log_std.exp().mean().item()),
+        })
+        return stats
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"critic_opt": self.critic_opt.state_dict(),
+                "generator": self.generator.get_state(),
+                "reward_samples": self.reward_samples, "cost_samples": self.cost_samples}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.generator.set_state(state["generator"])
+        self.reward_samples, self.cost_samples = state["reward_samples"], state["cost_samples"]

@@ -1,0 +1,179 @@
+"""Online context: rolling per-env windows, padding at episode start, one encoder call a step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from costar_data.encoder.config import EncoderConfig
+from costar_data.encoder.features import token_dim, token_matrix
+from costar_data.encoder.model import SafeTaskEncoder
+from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+
+OBS, ACT = 3, 2
+
+
+@dataclass
+class _Cfg:
+    window: int
+    z_dim: int = 3
+
+
+class FakeEncoder:
+    """z = (number of real transitions, sum of their costs, cost of the last one)."""
+
+    obs_dim, act_dim = OBS, ACT
+
+    def __init__(self, k: int) -> None:
+        self.config = _Cfg(k)
+        self.seen: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def prepare(self, raw: torch.Tensor) -> torch.Tensor:
+        return raw
+
+    def encode_prepared(self, windows: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        assert mask is not None and windows.shape[:2] == mask.shape
+        self.seen.append((windows.numpy().copy(), mask.numpy().copy()))
+        cost = windows[..., -2] * mask
+        return torch.stack([mask.sum(1).float(), cost.sum(1), cost[:, -1]], dim=1)
+
+
+def _step(rng: np.random.Generator, n: int, t: int) -> dict[str, np.ndarray]:
+    return {"obs": rng.normal(size=(n, OBS)), "action": rng.normal(size=(n, ACT)),
+            "reward": rng.normal(size=n), "next_obs": rng.normal(size=(n, OBS)),
+            "cost": np.full(n, float(t + 1)), "threshold": np.full(n, 25.0)}
+
+
+def test_window_rolls_pads_and_resets():
+    k, n = 4, 3
+    enc = FakeEncoder(k)
+    ctx = WindowContext(n, enc)
+    ctx.begin(np.full(n, 25.0))
+    np.testing.assert_array_equal(ctx.value().numpy(), np.zeros((n, 3)))
+    rng = np.random.default_rng(0)
+    history = []
+    for t in range(6):
+        step = _step(rng, n, t)
+        history.append(step)
+        ctx.observe(**step)
+        z = ctx.value().numpy()
+        valid = min(t + 1, k)
+        np.testing.assert_array_equal(z[:, 0], valid)
+        np.testing.assert_allclose(z[:, 1], sum(range(t + 2 - valid, t + 2)))
+        np.testing.assert_array_equal(z[:, 2], t + 1)
+        # left padding: the real transitions are the last `valid` slots, oldest first
+        tokens, mask = enc.seen[-1]
+        assert mask[0].tolist() == [False] * (k - valid) + [True] * valid
+        np.testing.assert_allclose(tokens[0, -1, :OBS], step["obs"][0], rtol=1e-6)
+        np.testing.assert_allclose(tokens[0, -1, -1], 25.0)
+        if valid > 1:
+            np.testing.assert_allclose(tokens[0, -2, :OBS], history[-2]["obs"][0], rtol=1e-6)
+    assert ctx.calls == 6  # one batched call per step for all envs
+
+    done = np.array([False, True, False])
+    ctx.end_episodes(done, np.full(n, 25.0))
+    z = ctx.value().numpy()
+    np.testing.assert_array_equal(z[1], 0.0)  # the empty-window z
+    assert z[0, 0] == k and z[2, 0] == k
+    ctx.observe(**_step(rng, n, 6))
+    tokens, mask = enc.seen[-1]
+    assert mask[1].tolist() == [False] * (k - 1) + [True]
+    assert not tokens[1, :-1].any()
+    assert mask[0].all()
+
+
+def test_threshold_context_follows_the_task():
+    ctx = ThresholdContext(3)
+    ctx.begin(np.array([20.0, 25.0, 30.0]))
+    ctx.observe(**_step(np.random.default_rng(0), 3, 0))
+    np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [20.0, 25.0, 30.0])
+    ctx.end_episodes(np.array([True, False, False]), np.array([40.0, 99.0, 99.0]))
+    np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [40.0, 25.0, 30.0])
+
+
+@pytest.fixture
+def real_encoder() -> SafeTaskEncoder:
+    torch.manual_seed(0)
+    cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
+                        residual_hidden=8, tokens="paper")  # obs of 3: no env's, the raw token
+    return SafeTaskEncoder(cfg, OBS, ACT).eval()
+
+
+def test_online_z_equals_encoding_the_explicit_window(real_encoder):
+    # The online context must hand the encoder exactly what encode() builds for the episode's
+    # last min(t, k) transitions given unpadded: same padding side, same token columns.
+    n, k = 2, real_encoder.config.window
+    ctx = WindowContext(n, real_encoder)
+    ctx.begin(np.full(n, 25.0))
+    rng = np.random.default_rng(1)
+    steps = []
+    for t in range(k + 3):
+        step = _step(rng, n, t)
+        step["cost"] = (rng.random(n) < 0.3).astype(np.float64)
+        steps.append(step)
+        ctx.observe(**step)
+        window = {key: np.stack([s[key] for s in steps[-k:]], axis=1) for key in step}
+        expected = real_encoder.encode(window)
+        torch.testing.assert_close(ctx.value(), expected, rtol=1e-4, atol=1e-5)
+    empty = real_encoder.encode(torch.zeros(1, k, token_dim(OBS, ACT)),
+                                torch.zeros(1, k, dtype=torch.bool))
+    ctx.end_episodes(np.array([True, False]), np.full(n, 25.0))
+    torch.testing.assert_close(ctx.value()[0], empty[0])
+    assert torch.isfinite(empty).all()
+
+
+def test_refresh_re_encodes_after_weight_change(real_encoder):
+    ctx = WindowContext(2, real_encoder)
+    ctx.begin(np.full(2, 25.0))
+    ctx.observe(**_step(np.random.default_rng(2), 2, 0))
+    before = ctx.value()
+    with torch.no_grad():
+        for p in real_encoder.parameters():
+            p.add_(0.1)
+    assert torch.equal(ctx.value(), before)
+    ctx.refresh()
+    assert not torch.allclose(ctx.value(), before)
+
+
+def test_mha_fastpath_setting_gives_the_same_z(real_encoder):
+    rng = np.random.default_rng(3)
+    plain, fused = WindowContext(2, real_encoder), WindowContext(2, real_encoder, True)
+    for ctx in (plain, fused):
+        ctx.begin(np.full(2, 25.0))
+    previous = torch.backends.mha.get_fastpath_enabled()
+    for t in range(10):
+        step = _step(rng, 2, t)
+        plain.observe(**step)
+        fused.observe(**step)
+        torch.testing.assert_close(plain.value(), fused.value(), rtol=1e-4, atol=1e-5)
+    assert torch.backends.mha.get_fastpath_enabled() == previous  # restored after each call
+
+
+@pytest.mark.parametrize("env", ["PointGoal", "SwimmerVelocity"])
+def test_online_context_has_the_encoder_prepare_each_transition_once(env):
+    # WindowContext hands each raw transition to the encoder once (prepare: the invariant
+    # features, normalised) and keeps the prepared tokens; the online z still equals the
+    # encoder's z of the explicit raw window, and the features are the encoder's derived ones.
+    obs_dim, act_dim = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}[env]
+    cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
+                        residual_hidden=8)
+    torch.manual_seed(0)
+    encoder = SafeTaskEncoder(cfg, obs_dim, act_dim, env=env).eval()
+    ctx = WindowContext(2, encoder)
+    ctx.begin(np.full(2, 25.0))
+    assert ctx.tokens.shape[-1] == encoder.features != token_dim(obs_dim, act_dim)
+    rng = np.random.default_rng(4)
+    steps = []
+    for _ in range(10):
+        step = {"obs": rng.normal(size=(2, obs_dim)), "action": rng.normal(size=(2, act_dim)),
+                "reward": rng.normal(size=2), "next_obs": rng.normal(size=(2, obs_dim)),
+                "cost": (rng.random(2) < 0.5).astype(np.float64), "threshold": np.full(2, 25.0)}
+        steps.append(step)
+        ctx.observe(**step)
+    window = {key: np.stack([s[key] for s in steps[-8:]], axis=1) for key in steps[0]}
+    torch.testing.assert_close(ctx.value(), encoder.encode(window), rtol=1e-4, atol=1e-5)
+    last = token_matrix({key: value[:, -1] for key, value in window.items()}, obs_dim, act_dim)
+    torch.testing.assert_close(torch.as_tensor(ctx.tokens[:, -1]), encoder.prepare(last))

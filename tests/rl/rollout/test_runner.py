@@ -1,0 +1,65 @@
+"""A real rollout (PointGoal, τ context): buffers, normaliser, episodes and the batch agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from costar_data.rl.config import RLConfig
+from costar_data.rl.networks import ActorCritic, GaussianActor
+from costar_data.rl.rollout.buffer import Rollout
+from costar_data.rl.rollout.context import ThresholdContext
+from costar_data.rl.rollout.runner import EnvStepper, Runner
+from costar_data.rl.rollout.vec_env import make_vector_env
+from costar_data.tasks import suite
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.episodes = []
+
+    def write_episode(self, episode) -> int:
+        self.episodes.append(episode)
+        return len(self.episodes) - 1
+
+
+def test_rollout_batch_matches_what_the_policy_did():
+    torch.manual_seed(0)
+    tasks = suite("train", "PointGoal")[:3]
+    envs = make_vector_env(tasks, 3, seed=1, max_episode_steps=40)
+    cfg = RLConfig(hidden_sizes=(16,))
+    ac = ActorCritic(44, 1, 2, cfg)
+    stepper = EnvStepper(envs, ac, ThresholdContext(3), 40, "test", update_norm=True)
+    stepper.reset(seed=1)
+    runner = Runner(stepper, Rollout(100, 3, 45, 2))
+    sink = _Sink()
+    steps, progress = runner.collect(sink, generation=1), []
+    while True:  # a generator: progress (env steps) as it goes, the episodes' totals at the end
+        try:
+            progress.append(next(steps))
+        except StopIteration as stop:
+            finished = stop.value
+            break
+    envs.close()
+
+    # 100 steps × 3 envs with 40-step episodes: 2 whole episodes per env were written
+    assert len(finished) == len(sink.episodes) == 6
+    assert {e.steps for e in sink.episodes} == {40}
+    assert all(e.truncated[-1] and not e.truncated[:-1].any() for e in sink.episodes)
+    assert {e.task_id for e in sink.episodes} <= {t.id for t in tasks}
+    for e in sink.episodes:  # stored next_obs is the true last observation, not a reset one
+        np.testing.assert_array_equal(e.obs[1:], e.next_obs[:-1])
+    assert float(ac.norm.count) == 300  # updated at every step with every env's input
+    assert progress == [64 * 3, 36 * 3]  # every 64 steps, then the rest
+
+    rollout = runner.rollout
+    ended = rollout.ended.sum(axis=0)
+    assert ended.tolist() == [2, 2, 2]
+    batch = rollout.batch(ac, cfg)
+    with torch.no_grad():
+        logp = GaussianActor.log_prob(ac.actor(batch.x), batch.action)
+    torch.testing.assert_close(logp, batch.logp, rtol=1e-5, atol=1e-5)
+    adv = batch.adv_r
+    assert abs(float(adv.mean())) < 1e-5 and abs(float(adv.std(unbiased=False)) - 1) < 1e-4
+    # every stored input is normalised, the first step's too: τ (raw 20-30) is not seen raw
+    assert float(batch.x[:, -1].abs().max()) < 5.0
