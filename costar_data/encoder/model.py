@@ -18,7 +18,7 @@ real transition at all encodes to a finite z.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 from torch import nn
@@ -26,6 +26,9 @@ from torch import nn
 from costar_data.encoder.config import EncoderConfig
 from costar_data.encoder.features import SAFETY_COLUMNS, Normaliser, normalise, token_matrix
 from costar_data.encoder.tokens import TokenLayout
+
+# (masked tokens [B, k, F], mask [B, k]) → h [B, z_dim]
+Trunk = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -58,9 +61,42 @@ class _TransformerTrunk(nn.Module):
         # zeroed tokens instead and pool to zero below.
         empty = ~mask.any(dim=1, keepdim=True)
         tokens = self.body(self.embed(x) + self.position, src_key_padding_mask=~(mask | empty))
-        weights = mask.unsqueeze(-1).to(tokens.dtype)
-        pooled = (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
-        return self.head(pooled)
+        return self.head(_masked_mean(tokens, mask))
+
+    def infer(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``forward``'s function for inference (no dropout), with the layers' own weights.
+
+        The online loop encodes every step, so this skips what ``nn.TransformerEncoder`` adds
+        to a small call on CPU: per-call checks, the padding mask's conversion to a float mask
+        (no mask at all when every window is fully real), copies, and, with its fused fast
+        path, a slow masked softmax (benchmarks/results/encoder-call.md).
+        """
+        batch, k = mask.shape
+        keep = mask | ~mask.any(dim=1, keepdim=True)  # as forward: an empty window sees itself
+        attend = None if bool(keep.all()) else keep.view(batch, 1, 1, k)
+        h = self.embed(x).add_(self.position)
+        for layer in self.body.layers:
+            h = _attention(layer.self_attn, layer.norm1(h), attend).add_(h)
+            h = layer.linear2(layer.activation(layer.linear1(layer.norm2(h)))).add_(h)
+        return self.head(_masked_mean(self.body.norm(h), mask))
+
+
+def _attention(
+    attn: nn.MultiheadAttention, x: torch.Tensor, attend: torch.Tensor | None
+) -> torch.Tensor:
+    """``attn(x, x, x)``'s output for batch-first ``x`` [B, k, width], keys where ``attend``."""
+    batch, k, width = x.shape
+    heads = attn.num_heads
+    qkv = nn.functional.linear(x, attn.in_proj_weight, attn.in_proj_bias)
+    q, key, v = qkv.view(batch, k, 3, heads, width // heads).permute(2, 0, 3, 1, 4).unbind(0)
+    out = nn.functional.scaled_dot_product_attention(q, key, v, attn_mask=attend)
+    return attn.out_proj(out.transpose(1, 2).reshape(batch, k, width))
+
+
+def _masked_mean(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``tokens`` [B, k, width] over the real ones; zero for a window with none."""
+    weights = mask.unsqueeze(-1).to(tokens.dtype)
+    return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
 
 
 class _MLPTrunk(nn.Module):
@@ -143,11 +179,15 @@ class SafeTaskEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Normalised tokens ``[..., k, F]`` and mask ``[..., k]`` → z ``[..., z_dim]``."""
+        return self._z(x, mask, self.trunk)
+
+    def _z(self, x: torch.Tensor, mask: torch.Tensor, trunk: Trunk) -> torch.Tensor:
+        """z with ``trunk`` computing h: the module's ``forward`` or its inference twin."""
         lead = x.shape[:-2]
         x = x.reshape(-1, *x.shape[-2:])
         mask = mask.reshape(-1, mask.shape[-1]).bool()
         x = x * mask.unsqueeze(-1).to(x.dtype)
-        z = self.trunk(x, mask)
+        z = trunk(x, mask)
         if self.residual is not None:
             safety = torch.cat([x[..., SAFETY_COLUMNS], mask.unsqueeze(-1).to(x.dtype)], dim=-1)
             z = z + self.residual(safety.flatten(1))
@@ -207,11 +247,12 @@ class SafeTaskEncoder(nn.Module):
 
     def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """z of windows of ``prepare``d tokens ``[B, k, F]`` with mask ``[B, k]`` (what ``encode``
-        ends with), in eval mode and without gradients."""
+        ends with), in eval mode and without gradients; the transformer runs ``infer``."""
+        trunk = self.trunk.infer if isinstance(self.trunk, _TransformerTrunk) else self.trunk
         training = self.training  # finetuning leaves the model in train mode; z must not drop out
         self.eval()
         try:
             with torch.no_grad():
-                return self(tokens, mask)
+                return self._z(tokens, mask, trunk)
         finally:
             self.train(training)
