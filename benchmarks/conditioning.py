@@ -19,7 +19,8 @@
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
    velocity limit full/half/quarter; τ is not part of it). A multinomial logistic regression
    (L2, standardised z) is fit on every window of the seed-0 store and scored on the seed-1
-   store: balanced accuracy (mean per-class recall).
+   store: balanced accuracy (mean per-class recall). The probe is
+   ``costar_data.encoder.probe``, which ``tests/encoder/test_probe.py`` runs in small.
 4. Switch latency: the seed-1 episodes whose schedule switches at step 500 are replayed through
    ``WindowContext`` (the online loop's z, one batched ``encode`` per step); the latency of an
    episode is the first d >= 0 from which the same probe reads the new constraint on 16
@@ -57,11 +58,16 @@ import torch
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
 from costar_data.encoder.data import open_store, store_sampler
-from costar_data.encoder.features import token_matrix
+from costar_data.encoder.probe import (
+    Probe,
+    balanced_accuracy,
+    constraint_windows,
+    current_constraint_probe,
+    schedule_label,
+)
 from costar_data.encoder.tokens import TokenLayout
 from costar_data.rl.rollout.context import WindowContext
 from costar_data.store import Store
-from costar_data.tasks import TaskSpec
 
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
@@ -95,68 +101,6 @@ def _encoder(root: Path, store: Path, variant: str, seed: int, steps: int | None
     return out / "encoder.pt"
 
 
-def _schedule_label(spec: TaskSpec, t: int) -> str:
-    return spec.constraint_at(t).schedule
-
-
-def _windows(store: Store, k: int, stride: int) -> tuple[torch.Tensor, np.ndarray]:
-    """Raw tokens ``[W, k, F]`` of full windows wholly inside one constraint, and their labels."""
-    tokens, labels = [], []
-    for spec in store.tasks():
-        data = store.load(spec.id)
-        obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-        raw = token_matrix(data, obs_dim, act_dim)
-        episode, t = data["episode"], data["t"]
-        order = np.lexsort((t, episode))
-        raw, episode, t = raw[order], episode[order], t[order]
-        per_step = [_schedule_label(spec, s) for s in range(int(t.max()) + 1)]
-        ends = np.flatnonzero((t >= k - 1) & (t % stride == stride - 1))
-        ends = ends[episode[ends - (k - 1)] == episode[ends]]
-        keep = [e for e in ends if per_step[t[e] - (k - 1)] == per_step[t[e]]]
-        index = torch.as_tensor(np.asarray(keep))[:, None] - (k - 1) + torch.arange(k)
-        tokens.append(raw[index])
-        labels.extend(per_step[t[e]] for e in keep)
-    return torch.cat(tokens), np.asarray(labels)
-
-
-def _encode(encoder: SafeTaskEncoder, tokens: torch.Tensor, chunk: int = 1024) -> np.ndarray:
-    return torch.cat([encoder.encode(tokens[i:i + chunk])
-                      for i in range(0, len(tokens), chunk)]).numpy()
-
-
-class Probe:
-    """Multinomial logistic regression on standardised z (L2, full-batch L-BFGS)."""
-
-    def __init__(self, z: np.ndarray, labels: np.ndarray, l2: float = 1e-3) -> None:
-        self.classes = sorted(set(labels.tolist()))
-        self.mean, self.std = z.mean(0), z.std(0) + 1e-6
-        x = torch.as_tensor((z - self.mean) / self.std, dtype=torch.float64)
-        y = torch.as_tensor([self.classes.index(c) for c in labels])
-        self.w = torch.zeros(x.shape[1], len(self.classes), dtype=torch.float64,
-                             requires_grad=True)
-        self.b = torch.zeros(len(self.classes), dtype=torch.float64, requires_grad=True)
-        optimizer = torch.optim.LBFGS([self.w, self.b], max_iter=300, line_search_fn="strong_wolfe")
-
-        def closure() -> torch.Tensor:
-            optimizer.zero_grad()
-            loss = torch.nn.functional.cross_entropy(x @ self.w + self.b, y)
-            loss = loss + l2 * (self.w ** 2).sum()
-            loss.backward()
-            return loss
-
-        optimizer.step(closure)
-
-    def predict(self, z: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor((z - self.mean) / self.std, dtype=torch.float64)
-        with torch.no_grad():
-            index = (x @ self.w + self.b).argmax(-1).numpy()
-        return np.asarray(self.classes)[index]
-
-
-def balanced_accuracy(truth: np.ndarray, predicted: np.ndarray) -> float:
-    return float(np.mean([(predicted[truth == c] == c).mean() for c in np.unique(truth)]))
-
-
 def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dict[str, list[int]]:
     """Per switching schedule, each episode's latency (steps after 500) of the online z.
 
@@ -169,7 +113,7 @@ def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dic
     fields: dict[str, list[np.ndarray]] = {name: [] for name in names}
     schedule, new = [], []
     for spec in store.tasks():
-        if _schedule_label(spec, SWITCH - 1) == _schedule_label(spec, SWITCH):
+        if schedule_label(spec, SWITCH - 1) == schedule_label(spec, SWITCH):
             continue
         data = store.load(spec.id)
         for episode in np.unique(data["episode"]):
@@ -178,7 +122,7 @@ def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dic
             for name in names:
                 fields[name].append(np.asarray(data[name])[rows])
             schedule.append(spec.schedule)
-            new.append(_schedule_label(spec, SWITCH))
+            new.append(schedule_label(spec, SWITCH))
     steps = {name: np.stack(values) for name, values in fields.items()}  # [E, 1000, ...]
     context = WindowContext(len(schedule), encoder)
     context.begin(steps["threshold"][:, 0])
@@ -208,15 +152,12 @@ def _probe_one(root: Path, env: str, variant: str, seed: int,
     path = _encoder(root, train, variant, seed, args.steps)
     encoder = load(path)
     started = time.perf_counter()
-    k = encoder.config.window
-    tokens_fit, y_fit = _windows(Store(train), k, args.stride)
-    tokens_test, y_test = _windows(Store(test), k, args.stride)
-    fitted = Probe(_encode(encoder, tokens_fit), y_fit)
-    accuracy = balanced_accuracy(y_test, fitted.predict(_encode(encoder, tokens_test)))
-    latency = _online_latency(encoder, Store(test), fitted)
+    fitted = current_constraint_probe(encoder, Store(train), Store(test), args.stride)
+    latency = _online_latency(encoder, Store(test), fitted.probe)
     metrics = _metrics(path)
-    return {"env": env, "variant": variant, "seed": seed, "accuracy": accuracy,
-            "windows_fit": len(y_fit), "windows_test": len(y_test), "latency": latency,
+    return {"env": env, "variant": variant, "seed": seed, "accuracy": fitted.accuracy,
+            "windows_fit": fitted.windows_fit, "windows_test": fitted.windows_test,
+            "latency": latency,
             "pretrain_s": metrics["elapsed_s"],
             "heldout_task_accuracy": metrics["heldout_accuracy"],
             "probe_s": time.perf_counter() - started}
@@ -332,7 +273,7 @@ def features(args: argparse.Namespace) -> None:
         labels: dict[int, np.ndarray] = {}
         for store_seed in (0, 1):
             store = Store(_store(root, env, "multi", store_seed, args.episodes))
-            tokens, labels[store_seed] = _windows(store, 64, 16)
+            tokens, labels[store_seed] = constraint_windows(store, 64, 16)
             obs_dim = (tokens.shape[-1] - 5) // 2  # raw token: 2·obs + act(2) + 3
             for kind in ("paper", "invariant"):
                 layout = TokenLayout.build(kind, env, obs_dim, 2)

@@ -91,6 +91,13 @@ def multi_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def heldout_multi_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``multi_store``'s recipe with seed 1: other episodes of the same tasks, never trained on."""
+    return _collect(tmp_path_factory.mktemp("heldout-multi-store"), suite="multi", episodes=2,
+                    seed=1)
+
+
+@pytest.fixture(scope="session")
 def one_task_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _collect(tmp_path_factory.mktemp("one-task-store"), tasks=("PointGoal:A:tau=20",),
                     episodes=2)
