@@ -26,11 +26,11 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+from _runs import finished, pretrained_encoder
 
 from costar_data.rl.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.rl.config import RLConfig
@@ -60,31 +60,18 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def _finished(run: Path) -> bool:
-    ckpt = run / CHECKPOINT_NAME
-    if not ckpt.exists():
-        return False
-    state = load_checkpoint(ckpt)
-    return state["env_steps"] >= state["config"]["steps"]
-
-
 def _encoder(args: argparse.Namespace, root: Path) -> str:
     """The encoder COSTAR runs use: ``--encoder``, or one pretrained here with the defaults."""
     if args.encoder:
         return args.encoder
-    store, out = root / "store", root / "encoder"
-    if not (out / "encoder.pt").exists():
-        subprocess.run(["costar-collect", "--env", args.env, "--suite", "train", "--store",
-                        str(store), "--quiet"], check=True)
-        subprocess.run(["costar-pretrain-encoder", "--store", str(store), "--out", str(out),
-                        "--quiet"], check=True)
-    return str(out / "encoder.pt")
+    return str(pretrained_encoder(root / "store", root / "encoder",
+                                  [["--env", args.env, "--suite", "train"]]))
 
 
 def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int,
            encoder: str | None) -> Path:
     run = root / f"{algo}-{rule}-s{seed}"
-    if _finished(run):
+    if finished(run, args.steps):
         return run
     cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, algo=algo, env=args.env,
                      suite="train", steps=args.steps, seed=seed, out=str(run),
@@ -217,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         for algo in args.algos:
             for rule in args.rules:
                 run = root / f"{algo}-{rule}-s{seed}"
-                if args.report_only and not _finished(run):
+                if args.report_only and not finished(run, args.steps):
                     print(f"skipped {run}: not finished (run without --report-only to train)")
                     continue
                 run = _train(args, root, algo, rule, seed, encoder if algo == "costar" else None)

@@ -1,0 +1,66 @@
+"""Helpers the benchmark drivers share: running the CLIs, reading run dirs, the offline encoder.
+
+They read only what a ``costar-finetune`` run leaves on disk (``checkpoint.pt``,
+``progress.csv``), so a driver does not depend on where the RL modules live.
+"""
+
+from __future__ import annotations
+
+import csv
+import resource
+import shlex
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+CHECKPOINT = "checkpoint.pt"  # costar-finetune's run files
+PROGRESS = "progress.csv"
+
+
+def children_cpu() -> float:
+    """CPU seconds (user + system) of every child process this one has waited for."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_cli(cmd: list[str], quiet: bool = False) -> float:
+    """Run one console-script command, echoed first so a log shows what ran; returns the CPU
+    seconds it used (its own children included)."""
+    print("$ " + shlex.join(cmd), flush=True)
+    before = children_cpu()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL if quiet else None)
+    return children_cpu() - before
+
+
+def progress(run: Path) -> dict[str, np.ndarray]:
+    """``progress.csv`` of a run as float columns (empty cells are NaN); {} when absent."""
+    path = run / PROGRESS
+    if not path.exists():
+        return {}
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {key: np.array([float(r[key]) if r.get(key) else np.nan for r in rows])
+            for key in rows[0]}
+
+
+def finished(run: Path, steps: int) -> bool:
+    """The run has a checkpoint and its log reached ``steps`` env steps."""
+    log = progress(run)
+    return (run / CHECKPOINT).exists() and bool(log) and log["env_steps"][-1] >= steps
+
+
+def pretrained_encoder(store: Path, out: Path, collections: list[list[str]],
+                       pretrain: tuple[str, ...] = ()) -> Path:
+    """``out/encoder.pt``, pretrained on ``store`` after collecting it (each entry of
+    ``collections`` is one ``costar-collect`` flag list); skipped when it is already there."""
+    if (out / "encoder.pt").exists():
+        print(f"{out / 'encoder.pt'}: there, offline store and pretraining skipped")
+    else:
+        for flags in collections:
+            run_cli(["costar-collect", *flags, "--store", str(store), "--quiet"])
+        run_cli(["costar-pretrain-encoder", "--store", str(store), "--out", str(out),
+                 "--quiet", *pretrain])
+    return out / "encoder.pt"

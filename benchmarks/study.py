@@ -1,0 +1,522 @@
+"""COSTAR vs MCRPO vs MCUP at a budget where the methods can learn (issue 11, section 2).
+
+    bash benchmarks/study.sh                    # 1M env steps per run, seeds 0 1 2, both envs
+    bash benchmarks/study.sh --quick            # 60,000 env steps per run (the small study)
+    bash benchmarks/study.sh --report-only      # results from the runs on disk; trains nothing
+    bash benchmarks/study.sh --steps 40000 --seeds 0 --envs SwimmerVelocity --offline-episodes 3 \\
+        --encoder-steps 50 --episodes 2 --eval-every 1 --out runs/scratch-study \\
+        --results runs/scratch-study/results                 # a smoke run (~25 min on 2 cores)
+
+Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>k``, so budgets
+never mix):
+
+- ``offline/`` + ``encoder/``: the encoder's store, ``costar-collect --suite multi`` (four cost
+  schedules × τ 20, 25: tasks that differ by cost function, as issue 10's conditioning stores)
+  and ``--suite train --seed 0`` (eight τ of the training range), ``--offline-episodes`` per
+  task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults.
+- ``<method>-s<seed>/``: one ``costar-finetune`` run per method and seed on the env's ``train``
+  suite, per-task constraint decisions (the default), writing into ``stores/<run>/``: the
+  offline segments (hard links: a closed segment never changes) plus the run's own rollouts, so
+  the finetuned encoder trains on offline and online data and no run reads another's.
+- ``eval/<name>/``: ``costar-eval`` on ``train-s<seed>`` (each seed's own training tasks),
+  ``ood-threshold`` (τ 10, 15, 35, 40) and ``ood-cost`` (τ 30); ``random/<name>/`` the random
+  policy's episodes on the same tasks, as many per task (``costar-collect --policy random``).
+
+Everything resumes: the offline step is skipped once ``encoder.pt`` exists, a run is skipped
+when finished and otherwise continues from its checkpoint (``costar-finetune --resume``), an
+evaluation is redone only when a run changed, and the results file is written from what is on
+disk. ``--report-only`` trains and pretrains nothing (it still evaluates finished runs whose
+evaluation is missing or older than the run). Ctrl-C loses at most the epoch in progress: the
+same command goes on from each run's last checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+from _runs import CHECKPOINT, children_cpu, finished, pretrained_encoder, progress, run_cli
+
+from costar_data.store import Store
+
+RESULTS = Path(__file__).parent / "results"
+METHODS = {  # costar-eval's names for them -> costar-finetune flags
+    "costar": ["--algo", "costar", "--encoder-mode", "frozen"],
+    "costar-finetune": ["--algo", "costar", "--encoder-mode", "finetune"],
+    "mcrpo": ["--algo", "mcrpo"],
+    "mcup": ["--algo", "mcup"],
+}
+CONSTRAINED = ("costar", "costar-finetune", "mcrpo")  # the ≥ 90 % target of issue 11
+TARGET = 0.9
+ETA = 2.0  # η, passed to every run as --distance (costar-finetune's default)
+RANDOM = "random"
+CPU_LEDGER = "cpu_seconds.json"
+OFFLINE, EVAL, RANDOM_CPU = "offline store + encoder", "costar-eval", "random policy"  # ledger
+
+
+# --- training ---------------------------------------------------------------------------------
+
+def _charge(root: Path, name: str, cpu_seconds: float) -> None:
+    """Add to ``<root>/cpu_seconds.json``, the CPU seconds each step of the study has used over
+    every invocation (a run killed mid-epoch loses its share)."""
+    path = root / CPU_LEDGER
+    ledger = json.loads(path.read_text()) if path.exists() else {}
+    ledger[name] = ledger.get(name, 0.0) + cpu_seconds
+    path.write_text(json.dumps(ledger, indent=1))
+
+
+def _encoder(args: argparse.Namespace, root: Path) -> Path:
+    per_task = ["--episodes", str(args.offline_episodes), "--workers", "2"]
+    env = ["--env", root.name]
+    pretrain = () if args.encoder_steps is None else ("--steps", str(args.encoder_steps))
+    before = children_cpu()
+    encoder = pretrained_encoder(root / "offline", root / "encoder",
+                                 [[*env, "--suite", "multi", *per_task],
+                                  [*env, "--suite", "train", "--seed", "0", *per_task]],
+                                 pretrain)
+    _charge(root, OFFLINE, children_cpu() - before)
+    return encoder
+
+
+def _run_store(root: Path, run: Path) -> Path:
+    """The run's store: hard links to the offline segments, then whatever the run appended."""
+    store = root / "stores" / run.name
+    segments = store / "segments"
+    if not segments.exists():
+        segments.mkdir(parents=True)
+        for seg in (root / "offline" / "segments").glob("*.mcap"):
+            os.link(seg, segments / seg.name)
+    return store
+
+
+def _train(args: argparse.Namespace, root: Path, method: str, seed: int, encoder: Path) -> None:
+    run = root / f"{method}-s{seed}"
+    if finished(run, args.steps):
+        print(f"{run}: finished, skipped")
+        return
+    cmd = ["costar-finetune", *METHODS[method], "--env", root.name, "--steps", str(args.steps),
+           "--seed", str(seed), "--store", str(_run_store(root, run)), "--out", str(run),
+           "--distance", str(ETA), "--eval-every", str(args.eval_every), "--no-progress"]
+    if method.startswith("costar"):
+        cmd += ["--encoder", str(encoder)]
+    if (run / CHECKPOINT).exists():
+        cmd.append("--resume")
+    _charge(root, run.name, run_cli(cmd))
+
+
+# --- evaluation -------------------------------------------------------------------------------
+
+def _evaluations(args: argparse.Namespace, root: Path) -> dict[str, tuple[list[Path], list[str]]]:
+    """Evaluation name -> (finished runs, costar-eval flags)."""
+    runs = {seed: [root / f"{m}-s{seed}" for m in args.methods
+                   if finished(root / f"{m}-s{seed}", args.steps)] for seed in args.seeds}
+    every = [r for seed in args.seeds for r in runs[seed]]
+    out = {f"train-s{seed}": (runs[seed], ["--episodes", str(args.episodes)])
+           for seed in args.seeds}
+    fixed = ["--suite-seed", str(args.seeds[0])]  # fixed suites: the seed draws nothing
+    out["ood-threshold"] = (every, ["--suite", "ood-threshold", *fixed,
+                                    "--episodes", str(args.episodes)])
+    out["ood-cost"] = (every, ["--suite", "ood-cost", *fixed,
+                               "--episodes", str(4 * args.episodes)])  # Table 1: 20 per task
+    return {name: value for name, value in out.items() if value[0]}
+
+
+def _evaluate(root: Path, name: str, runs: list[Path], flags: list[str]) -> dict:
+    """``costar-eval`` into ``<root>/eval/<name>``, unless its eval.json is of these runs and
+    newer than them."""
+    out = root / "eval" / name
+    path = out / "eval.json"
+    episodes = int(flags[flags.index("--episodes") + 1])
+    if path.exists():
+        saved = json.loads(path.read_text())
+        newest = max((r / CHECKPOINT).stat().st_mtime for r in runs)
+        if (saved["runs"] == [str(r) for r in runs] and saved["episodes"] == episodes
+                and path.stat().st_mtime > newest):
+            return saved
+    cpu = run_cli(["costar-eval", "--run", *map(str, runs), *flags, "--out", str(out)],
+                  quiet=True)
+    _charge(root, EVAL, cpu)
+    return json.loads(path.read_text())
+
+
+def _random(root: Path, name: str, saved: dict) -> list[dict]:
+    """The random policy on the evaluation's tasks, its episode count per task: one row per task
+    in costar-eval's per-run format (method ``random``)."""
+    tasks = list(dict.fromkeys(r["task"] for r in saved["per_run"]))
+    store = root / "random" / name
+    _charge(root, RANDOM_CPU, run_cli([
+        "costar-collect", "--env", root.name, "--tasks", ",".join(tasks), "--policy", RANDOM,
+        "--episodes", str(saved["episodes"]), "--seed", str(saved["seed"]), "--store",
+        str(store), "--quiet"]))
+    rows = []
+    for task in tasks:
+        eps = Store(store).episodes(task).slice(0, saved["episodes"]).to_pydict()
+        ret, cost = np.array(eps["return"]), np.array(eps["cost"])
+        rows.append({"method": RANDOM, "run": RANDOM, "task": task,
+                     "threshold": eps["threshold"][0], "episodes": len(ret),
+                     "return_mean": float(ret.mean()), "cost_mean": float(cost.mean())})
+    return rows
+
+
+# --- summaries --------------------------------------------------------------------------------
+
+def _within(rows: list[dict]) -> tuple[int, int]:
+    """(task, seed) pairs whose mean episodic cost is ≤ τ + η, and all pairs."""
+    return sum(r["cost_mean"] <= r["threshold"] + ETA for r in rows), len(rows)
+
+
+def _ok(rows: list[dict]) -> bool:
+    """At least TARGET of the pairs are within τ + η."""
+    k, n = _within(rows)
+    return n > 0 and k / n >= TARGET
+
+
+def _share(rows: list[dict]) -> str:
+    k, n = _within(rows)
+    return f"{k}/{n} ({k / n:.0%})" if n else "–"
+
+
+def _fmt(values: Sequence[float] | np.ndarray, spec: str,
+         stat: Callable[..., float] = np.mean) -> str:
+    """``stat`` of ``values`` formatted with ``spec``; a dash when there are none."""
+    return format(stat(values), spec) if len(values) else "–"
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    return float(np.mean([r[key] for r in rows])) if rows else float("nan")
+
+
+def _slope(runs: list[Path], column: str) -> tuple[float, float, int]:
+    """Least-squares slope (per 100k env steps) of ``column`` over the last third of each run,
+    within runs (each run's points centred on their own mean, so seeds' levels do not count);
+    its standard error; the number of points."""
+    xs, ys = [], []
+    for run in runs:
+        log = progress(run)
+        if column not in log:
+            continue
+        keep = (log["env_steps"] >= log["env_steps"][-1] * 2 / 3) & ~np.isnan(log[column])
+        x, y = log["env_steps"][keep] / 1e5, log[column][keep]
+        xs.append(x - x.mean() if len(x) else x)
+        ys.append(y - y.mean() if len(y) else y)
+    n = sum(len(x) for x in xs)
+    dof = n - sum(len(x) > 0 for x in xs) - 1  # one mean per run with points, one slope
+    x, y = (np.concatenate(xs), np.concatenate(ys)) if xs else (np.zeros(0), np.zeros(0))
+    if dof < 1 or x @ x == 0:
+        return float("nan"), float("nan"), n
+    slope = (x @ y) / (x @ x)
+    resid = y - slope * x
+    return float(slope), float(np.sqrt(resid @ resid / dof / (x @ x))), n
+
+
+def _trend(slope: float, se: float, n: int) -> str:
+    if np.isnan(slope):
+        return f"n/a ({n} points)"
+    word = ("rising" if slope - 2 * se > 0 else "falling" if slope + 2 * se < 0 else "flat")
+    return f"{slope:+.2f} ± {se:.2f} ({word}, {n} pts)"
+
+
+def _epoch_seconds(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each epoch's wall seconds (its env steps / logged env-steps/s), its env-steps/s, and
+    whether it ran an evaluation-curve point."""
+    log = progress(run)
+    steps = np.diff(np.concatenate([[0.0], log["env_steps"]]))
+    evaluated = ~np.isnan(log.get("eval/return", np.full_like(steps, np.nan)))
+    return steps / log["charts/steps_per_s"], log["charts/steps_per_s"], evaluated
+
+
+def _store_bytes(store: Path, offline: Path) -> tuple[int, int]:
+    """(all segment bytes, bytes the run appended) of a run's store."""
+    own = {p.name for p in (offline / "segments").glob("*.mcap")}
+    sizes = {p.name: p.stat().st_size for p in (store / "segments").glob("*.mcap")}
+    return sum(sizes.values()), sum(v for k, v in sizes.items() if k not in own)
+
+
+def _load_seconds(store: Path, repeats: int = 3) -> tuple[str, int, float]:
+    """The store's task with the most episodes, the steps ``Store.load`` of it returns, and the
+    median wall seconds of that load (a fresh Store each time, the catalog already built)."""
+    tasks = Store(store).episodes().column("task").to_pylist()
+    task = max(set(tasks), key=tasks.count)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        steps = len(Store(store).load(task, fields=["reward"])["reward"])
+        times.append(time.perf_counter() - t0)
+    return task, steps, float(np.median(times))
+
+
+# --- the report -------------------------------------------------------------------------------
+
+def _learning(args: argparse.Namespace, train: dict[str, list[dict]],
+              runs: dict[str, list[Path]]) -> list[str]:
+    lines = ["### Learning", "",
+             f"Mean evaluation return on the train tasks (each seed's own 8 tasks, "
+             f"{args.episodes} episodes per task, deterministic policy) against the random "
+             f"policy on the same tasks and episode count. Slopes over the last third of each "
+             f"run, per 100k env steps, ± standard error, all seeds' points together (rising / "
+             f"falling: beyond 2 SE): the evaluation curve is `eval/return` in progress.csv "
+             f"(deterministic policy, 4 fixed test tasks, 1 episode each, every "
+             f"{args.eval_every} epochs), the training curve `charts/ep_return` (stochastic "
+             f"rollouts of the drawn train tasks).", "",
+             "| method | seeds | train return | random | above random | eval curve slope | "
+             "training curve slope |", "|---|---|---|---|---|---|---|"]
+    rand = _mean(train[RANDOM], "return_mean")
+    for m, group in runs.items():
+        ret = _mean(train[m], "return_mean")
+        lines.append(f"| {m} | {len(group)} | {ret:.2f} | {rand:.2f} | "
+                     f"{'yes' if ret > rand else '**no**'} | "
+                     f"{_trend(*_slope(group, 'eval/return'))} | "
+                     f"{_trend(*_slope(group, 'charts/ep_return'))} |")
+    return [*lines, ""]
+
+
+def _constraints(train: dict[str, list[dict]], rows: dict[str, dict[str, list[dict]]]
+                 ) -> list[str]:
+    lines = ["### Constraints", "",
+             f"(task, seed) pairs whose mean episodic cost is ≤ τ + η (η = {ETA}); target "
+             f"≥ {TARGET:.0%} for {', '.join(CONSTRAINED)} on train tasks and OOD thresholds.",
+             "", "| method | train | OOD thresholds {10, 15, 35, 40} | OOD cost (τ = 30) | "
+             "target |", "|---|---|---|---|---|"]
+    for m in train:
+        ood = rows.get("ood-threshold", {}).get(m, [])
+        target = "–"
+        if m in CONSTRAINED:
+            target = "met" if _ok(train[m]) and _ok(ood) else "**not met**"
+        lines.append(f"| {m} | {_share(train[m])} | {_share(ood)} | "
+                     f"{_share(rows.get('ood-cost', {}).get(m, []))} | {target} |")
+    return [*lines, ""]
+
+
+def _comparisons(env: str, train: dict[str, list[dict]],
+                 rows: dict[str, dict[str, list[dict]]], copied: Path) -> list[str]:
+    methods = [m for m in train if m != RANDOM]
+    lines = ["### The paper's comparisons", "",
+             "Mean return / mean cost over all (task, seed) pairs. The paper's claim: COSTAR "
+             f"has the highest return among the methods within τ (here: ≥ {TARGET:.0%} of "
+             f"pairs ≤ τ + η).", "",
+             "| suite | " + " | ".join(f"{m}" for m in train) + " | highest return within τ |",
+             "|---" * (len(train) + 2) + "|"]
+    for name, label in (("train", "train"), ("ood-cost", "OOD cost functions (Table 1)"),
+                        ("ood-threshold", "OOD thresholds (Fig. 4)")):
+        group = train if name == "train" else rows.get(name)
+        if not group:
+            continue
+        cells = [f"{_mean(group[m], 'return_mean'):.2f} / {_mean(group[m], 'cost_mean'):.1f}"
+                 for m in train]
+        best = max((m for m in methods if _ok(group[m])), default=None,
+                   key=lambda m: _mean(group[m], "return_mean"))
+        verdict = ("none" if best is None else
+                   f"{best} ({'claim holds' if best.startswith('costar') else 'claim not met'})")
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {verdict} |")
+    if "ood-threshold" in rows:
+        taus = sorted({r["threshold"] for r in rows["ood-threshold"][RANDOM]})
+        lines += ["", "Fig. 4 in numbers: mean episodic cost per evaluated τ.", "",
+                  "| method | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
+                  "|---" * (len(taus) + 1) + "|"]
+        for m in train:
+            costs = [_mean([r for r in rows["ood-threshold"][m] if r["threshold"] == t],
+                           "cost_mean") for t in taus]
+            lines.append(f"| {m} | " + " | ".join(f"{c:.1f}" for c in costs) + " |")
+    lines.append("")
+    figures = ((f"{env}-ood-cost/training_curves.png", "Fig. 2: training curve above, "
+                "evaluation curve below, mean ± std over seeds"),
+               (f"{env}-ood-threshold/threshold_plot.png", "Fig. 4: cost against τ"))
+    lines += [f"{caption}: ![{png}]({copied.name}/{png})  " for png, caption in figures
+              if (copied / png).exists()]
+    for name in rows:
+        table = copied / f"{env}-{name}" / "table.md"
+        if table.exists():
+            lines += ["", f"<details><summary>{name}: per task (costar-eval)</summary>", "",
+                      table.read_text().strip(), "", "</details>"]
+    return [*lines, ""]
+
+
+def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
+    path = root / CPU_LEDGER
+    ledger = json.loads(path.read_text()) if path.exists() else {}
+    lines = ["### Where time goes", "",
+             "Per run, from progress.csv: wall hours of its epochs (env steps / logged "
+             "env-steps/s; the checkpoint write after each epoch is outside it), the median "
+             "env-steps/s of epochs without an evaluation-curve point, and how much longer an "
+             "epoch with one takes; from the driver's ledger (`cpu_seconds.json`): the CPU "
+             "hours of the `costar-finetune` processes (an epoch killed mid-way is not in "
+             "it). The loop's finer timers (policy, env, encoder, buffers, store writes, "
+             "update, finetune) are not written to any run file, so the study cannot split a "
+             "run further (`benchmarks/results/loop.md` has that split for 20k-step runs); "
+             "the differences between methods bound the extra parts: encoder = costar − "
+             "mcrpo, finetune = costar-finetune − costar.", "",
+             "| method | runs | wall h per run | CPU h per run | env-steps/s (no eval) | "
+             "eval point, s | checkpoint MB |", "|---|---|---|---|---|---|---|"]
+    for m, group in runs.items():
+        epochs = [_epoch_seconds(r) for r in group]
+        plain = np.concatenate([r[~e] for _, r, e in epochs])
+        extra = [s[e].mean() - s[~e].mean() for s, _, e in epochs if e.any() and (~e).any()]
+        hours = np.mean([s.sum() for s, _, _ in epochs]) / 3600
+        cpu = [ledger[r.name] / 3600 for r in group if r.name in ledger]
+        ckpt = np.mean([(r / CHECKPOINT).stat().st_size for r in group]) / 1e6
+        lines.append(f"| {m} | {len(group)} | {hours:.2f} | {_fmt(cpu, '.2f')} | "
+                     f"{_fmt(plain, ',.0f', np.median)} | {_fmt(extra, '.1f')} | {ckpt:.2f} |")
+    rest = [f"{k} {ledger[k] / 3600:.2f}" for k in (OFFLINE, EVAL, RANDOM_CPU) if k in ledger]
+    lines += ["", f"Other CPU hours: {', '.join(rest) or 'none recorded'}; all together "
+              f"{sum(ledger.values()) / 3600:.2f}."]
+    return [*lines, ""]
+
+
+def _stores(args: argparse.Namespace, root: Path, runs: dict[str, list[Path]]) -> list[str]:
+    offline = root / "offline"
+    appended = {r: _store_bytes(root / "stores" / r.name, offline)[1]
+                for group in runs.values() for r in group}
+    largest = max(appended, key=appended.get)
+    lines = ["### Store", "",
+             f"Each run appends its rollouts to its own store (hard links to the offline "
+             f"segments plus its own): {np.mean(list(appended.values())) / 1e6:.1f} MB per "
+             f"{args.steps:,}-step run on average, {sum(appended.values()) / 1e6:.1f} MB over "
+             f"all {len(appended)} runs. `Store.load` of the store's task with the most "
+             f"episodes (median of 3, a fresh Store each, catalog already built):", "",
+             "| store | MB | task | steps loaded | ms | steps/s |", "|---|---|---|---|---|---|"]
+    for name, store in (("offline", offline), (largest.name, root / "stores" / largest.name)):
+        task, steps, seconds = _load_seconds(store)
+        mb = _store_bytes(store, offline)[0] / 1e6
+        lines.append(f"| {name} | {mb:.1f} | {task} | {steps:,} | {seconds * 1e3:.0f} | "
+                     f"{steps / seconds:,.0f} |")
+    return [*lines, ""]
+
+
+def _env_section(args: argparse.Namespace, root: Path, results: dict[str, list[dict]],
+                 copied: Path) -> list[str]:
+    """The env's part of study.md, from its evaluations (costar-eval rows and the random
+    policy's) and its finished runs."""
+    methods = [m for m in args.methods
+               if any(r["method"] == m for v in results.values() for r in v)]
+    if not methods:
+        return [f"## {root.name}", "", "No finished runs yet.", ""]
+    rows = {name: {m: [r for r in v if r["method"] == m] for m in [*methods, RANDOM]}
+            for name, v in results.items()}
+    train = {m: [r for name, v in rows.items() if name.startswith("train") for r in v[m]]
+             for m in [*methods, RANDOM]}
+    runs = {m: [root / f"{m}-s{seed}" for seed in args.seeds
+                if finished(root / f"{m}-s{seed}", args.steps)] for m in methods}
+    missing = [f"{m}-s{seed}" for m in args.methods for seed in args.seeds
+               if not finished(root / f"{m}-s{seed}", args.steps)]
+    note = [f"Not finished, left out: {', '.join(missing)}.", ""] if missing else []
+    return [f"## {root.name}", "", *note, *_learning(args, train, runs), *_constraints(train, rows),
+            *_comparisons(root.name, train, rows, copied), *_timing(root, runs),
+            *_stores(args, root, runs)]
+
+
+def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    head = [f"# Study: COSTAR vs MCRPO vs MCUP, {args.steps:,} env steps per run", "",
+            f"Command: `{command}`"
+            + (" (this report: the same with `--report-only`)  " if args.report_only else "  "),
+            f"Report written {now}; machine {platform.machine()}, {os.cpu_count()} cores, "
+            f"Python {platform.python_version()}.  ",
+            f"Seeds {', '.join(map(str, args.seeds))}; methods: costar (frozen encoder), "
+            f"costar-finetune (encoder finetuned online), mcrpo, mcup; per-task constraint "
+            f"decisions (`--constraint task`, the default), η = {ETA}. Encoder: "
+            f"`costar-pretrain-encoder` with "
+            + ("its defaults" if args.encoder_steps is None else f"--steps {args.encoder_steps}")
+            + f" on `costar-collect --suite multi` + `--suite train --seed 0`, "
+            f"{args.offline_episodes} episodes per task. Evaluation: `costar-eval` (mean "
+            f"action), {args.episodes} episodes per task on train and OOD thresholds, "
+            f"{4 * args.episodes} on OOD cost functions; the random policy: "
+            f"`costar-collect --policy random` on the same tasks, as many episodes (its own "
+            f"episode seeds, so not the same initial states). Runs and evaluations: "
+            f"`{args.out}`; tables and plots: `{args.results / 'study'}`.", ""]
+    path = args.results / "study.md"
+    path.write_text("\n".join(head + sections) + "\n")
+    return path
+
+
+# --- main -------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=1_000_000,
+                   help="env steps per run (default: 1,000,000)")
+    p.add_argument("--quick", action="store_const", const=60_000, dest="steps",
+                   help="60,000 env steps per run (the small study)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                   help="training seeds (default: 0 1 2)")
+    p.add_argument("--envs", nargs="+", default=["PointGoal", "SwimmerVelocity"],
+                   help="environment families (default: PointGoal SwimmerVelocity)")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
+                   help="methods (costar: frozen encoder; costar-finetune: finetuned; "
+                        "default: all four)")
+    p.add_argument("--episodes", type=int, default=5,
+                   help="evaluation episodes per task (OOD cost functions: 4×; default: 5)")
+    p.add_argument("--eval-every", type=int, default=5,
+                   help="epochs between points of each run's evaluation curve (default: 5)")
+    p.add_argument("--offline-episodes", type=int, default=10,
+                   help="episodes per task of the encoder's offline store (default: 10)")
+    p.add_argument("--encoder-steps", type=int, default=None,
+                   help="pretraining steps (default: costar-pretrain-encoder's; smoke runs)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="runs root (default: runs/study-<steps/1000>k)")
+    p.add_argument("--results", type=Path, default=RESULTS,
+                   help="where study.md and study/ (tables, plots) go (default: "
+                        "benchmarks/results)")
+    p.add_argument("--report-only", action="store_true",
+                   help="train nothing: evaluate finished runs where needed and write the report")
+    return p
+
+
+def _train_env(args: argparse.Namespace, root: Path) -> None:
+    encoder = _encoder(args, root)
+    for seed in args.seeds:
+        for method in args.methods:
+            _train(args, root, method, seed, encoder)
+
+
+def _evaluate_env(args: argparse.Namespace, root: Path, copied: Path) -> dict[str, list[dict]]:
+    """Evaluation name -> costar-eval's per-run rows plus the random policy's; each
+    evaluation's tables and plots copied to ``copied/<env>-<name>/``."""
+    results = {}
+    for name, (runs, flags) in _evaluations(args, root).items():
+        saved = _evaluate(root, name, runs, flags)
+        results[name] = saved["per_run"] + _random(root, name, saved)
+        dest = copied / f"{root.name}-{name}"
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in ("table.md", "eval.csv", "training_curves.png", "threshold_plot.png"):
+            if (root / "eval" / name / f).exists():
+                shutil.copy(root / "eval" / name / f, dest / f)
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    args.out = args.out or Path(f"runs/study-{args.steps // 1000}k")
+    copied = args.results / "study"
+    sections = []
+    try:
+        for env in args.envs:
+            root = args.out / env
+            if not args.report_only:
+                _train_env(args, root)
+            sections += _env_section(args, root, _evaluate_env(args, root, copied), copied)
+    except KeyboardInterrupt:
+        print("study: interrupted; every run keeps its last checkpoint: run the same command "
+              "to go on", file=sys.stderr)
+        return 130
+    except subprocess.CalledProcessError as error:
+        print(f"study: error: {shlex.join(error.cmd)}: exit {error.returncode}; run the same "
+              f"command to go on", file=sys.stderr)
+        return 130 if error.returncode == 130 else 1
+    flags = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--report-only"]
+    print(f"wrote {_write(args, sections, shlex.join(['bash', 'benchmarks/study.sh', *flags]))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
