@@ -8,11 +8,11 @@ For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen 
 constraint rule (``task``: per-task decisions, the default; ``pooled``: the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
 deterministic evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
-(``costar_data.rl.evaluate.evaluate_task``, what ``costar-eval`` runs). Reported per run: mean
-episodic cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the share of
-τ whose mean cost is within τ + η, and the mean return. Runs live under ``--out`` and resume:
-a finished run is skipped, an unfinished one continues from its checkpoint, and evaluations are
-cached next to each run, so the results file is regenerated from what is on disk.
+(``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs). Reported per
+run: mean episodic cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the
+share of τ whose mean cost is within τ + η, and the mean return. Runs live under ``--out`` and
+resume: a finished run is skipped, an unfinished one continues from its checkpoint, and evaluations
+are cached next to each run, so the results file is regenerated from what is on disk.
 
 COSTAR needs an encoder: without ``--encoder``, the env's train suite is collected with
 ``costar-collect``'s defaults into ``<out>/<env>/store`` and an encoder pretrained on it with
@@ -32,11 +32,11 @@ from pathlib import Path
 import numpy as np
 from _runs import finished, pretrained_encoder
 
-from costar_data.rl.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.rl.config import RLConfig
-from costar_data.rl.evaluate import evaluate_task
+from costar_data.rl.evaluation.evaluate import evaluate_task
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.rl.policy import load_policy
+from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
 
 RESULTS = Path(__file__).parent / "results"
