@@ -7,12 +7,13 @@ For PointGoal and SwimmerVelocity, in the same run, each variant trains one or m
 through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, logs, checkpoint):
 
 - ``costar``: CRPO on (s, z), frozen encoder (default ``EncoderConfig``: k = 64, 2 layers,
-  width 64; randomly initialised, which costs the same as a trained one), sync vector env;
-- ``costar-k32``: the same with a k = 32 encoder (half the tokens per window), to show what the
-  window length costs;
-- ``costar-2-threads``: the same with 2 torch intra-op threads instead of 1 (run once per env);
-- ``costar-async``: the same on gymnasium's ``AsyncVectorEnv`` (a process per env; run once
-  per env, it is several times slower here);
+  width 64; randomly initialised, which costs the same as a trained one), sync vector env, the
+  default ``--z-lag 1``: each step's batched encoder call runs on a second thread while the envs
+  step, and the policy acts on z of each env's last 64 transitions up to the previous one;
+- ``costar-lag0``: the same with ``--z-lag 0``: z of the latest window, the call on the step's
+  critical path;
+- ``costar-k32``: the default with a k = 32 encoder (half the tokens per window), to show what
+  the window length costs (a variant, not the default);
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -20,8 +21,8 @@ Every run is a fresh subprocess (its own peak RSS, children included for async),
 turns within each repeat so load from other processes hits them alike, and the table reports
 medians of the repeats with min–max. env-steps/s counts every second of ``train`` (setup,
 rollout, update, checkpoint). The split buckets are the loop's own timers; ``other`` is the rest
-of the wall time (env and encoder setup, logs, checkpoint). A second table times
-one batched encoder call per step with PyTorch's MHA fast path on and off, side by side.
+of the wall time (env and encoder setup, logs, checkpoint). One batched encoder call alone
+(module forward vs the inference path) is timed by ``benchmarks/encoder_call.py``.
 """
 
 from __future__ import annotations
@@ -43,16 +44,13 @@ RESULTS = Path(__file__).parent / "results" / "loop.md"
 ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
 VARIANTS = {
     "costar": {"algo": "costar", "vector": "sync"},
+    "costar-lag0": {"algo": "costar", "vector": "sync", "z_lag": 0},
     "costar-k32": {"algo": "costar", "vector": "sync"},
-    "costar-2-threads": {"algo": "costar", "vector": "sync", "threads": 2},
-    "costar-async": {"algo": "costar", "vector": "async"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
 ENCODERS = {"costar-k32": {"window": 32}}
-# Variants too slow here to repeat: run once per env (the table says so).
-ONCE = ("costar-2-threads", "costar-async")
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -95,47 +93,11 @@ def _run(spec: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _encoder_calls(envs: int, repeats: int) -> list[dict]:
-    """µs per env-step of one batched encoder call (k = 64 windows), fast path off vs on."""
-    import numpy as np
-    import torch
-
-    from costar_data.encoder import EncoderConfig, SafeTaskEncoder
-    from costar_data.rl.rollout.context import WindowContext
-
-    torch.set_num_threads(1)
-    rows = []
-    for env, (obs_dim, act_dim) in ENVS.items():
-        torch.manual_seed(0)
-        encoder = SafeTaskEncoder(EncoderConfig(), obs_dim, act_dim).eval()
-        contexts = {"plain": WindowContext(envs, encoder, mha_fastpath=False),
-                    "fastpath": WindowContext(envs, encoder, mha_fastpath=True)}
-        rng = np.random.default_rng(0)
-        step = {"obs": rng.normal(size=(envs, obs_dim)),
-                "action": rng.normal(size=(envs, act_dim)), "reward": rng.normal(size=envs),
-                "next_obs": rng.normal(size=(envs, obs_dim)), "cost": np.zeros(envs),
-                "threshold": np.full(envs, 25.0)}
-        times: dict[str, list[float]] = {name: [] for name in contexts}
-        for ctx in contexts.values():
-            ctx.begin(step["threshold"])
-            for _ in range(70):  # fill the windows (k = 64) and warm up
-                ctx.observe(**step)
-        for _ in range(repeats):
-            for name, ctx in contexts.items():  # alternate: same load for both
-                t0 = time.perf_counter()
-                for _ in range(40):
-                    ctx.observe(**step)
-                times[name].append((time.perf_counter() - t0) / 40 / envs * 1e6)
-        rows.append({"env": env, **{k: statistics.median(v) for k, v in times.items()},
-                     "ranges": {k: (min(v), max(v)) for k, v in times.items()}})
-    return rows
-
-
 def _fmt_range(values: list[float]) -> str:
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}–{max(values):,.0f})"
 
 
-def _report(args: argparse.Namespace, results: dict, calls: list[dict], load: tuple) -> str:
+def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     command = "python benchmarks/loop.py" + (" --quick" if args.quick else "")
     lines = [
         "# Online loop throughput (costar-finetune)", "",
@@ -150,7 +112,8 @@ def _report(args: argparse.Namespace, results: dict, calls: list[dict], load: tu
         "env-steps/s = env steps / wall seconds of the whole `train()` call (setup, rollout, "
         "store writes, update, logs, checkpoint), median (min–max) over repeats. The split is "
         "the share of that wall time in each of the loop's timers (median run): env = "
-        "`VectorEnv.step`; encoder = window update + one batched encoder call per step; policy "
+        "`VectorEnv.step`; encoder = window update + the step's wait for its batched encoder "
+        "call (with --z-lag 1 only what the env step did not overlap); policy "
         "= actor sampling; buffers = rollout/episode buffers; store = `write_episode` and "
         "window resets at episode ends; update = GAE + CRPO/CUP step + critics; other = the "
         "rest (env/encoder setup, logs, checkpoint). "
@@ -169,26 +132,19 @@ def _report(args: argparse.Namespace, results: dict, calls: list[dict], load: tu
             split = [f"{100 * mid['timings'][b] / mid['wall']:.0f} %" for b in BUCKETS]
             rss = max(r["peak_rss_mib"] for r in runs)
             kids = max(r["children_peak_rss_mib"] for r in runs)
-            rss_text = f"{rss:.0f}" + (f" (+{kids:.0f} each)" if variant.endswith("async")
-                                       else "")
-            name = f"{variant} (1 run)" if variant in ONCE else variant
-            lines.append(f"| {env} | {name} | {_fmt_range(sps)} | "
+            rss_text = f"{rss:.0f}" + (f" (+{kids:.0f} children)" if kids > 1 else "")
+            lines.append(f"| {env} | {variant} | {_fmt_range(sps)} | "
                          f"{statistics.median(sps) / base:.2f} | " + " | ".join(split)
                          + f" | {rss_text} |")
-    point = statistics.median(r["env_steps"] / r["wall"] for r in results["PointGoal"]["costar"])
-    lines += ["", "Async workers are forked: their RSS counts pages shared copy-on-write with "
-              "the trainer (torch included); their own (proportional) share is far smaller.",
-              "", f"PointGoal costar (sync): {point:,.0f} env-steps/s — target "
-              f"{TARGET:,}: {'met' if point >= TARGET else 'NOT met'}.", "",
-              "## One batched encoder call per step: MHA fast path off (default) vs on", "",
-              f"µs per env-step ({args.envs} windows of k = 64 per call, 40 calls per repeat, "
-              f"{args.repeats * 3} alternating repeats, median (min–max)).", "",
-              "| env | fast path off | fast path on | on / off |", "|---|---|---|---|"]
-    for row in calls:
-        off, on = row["plain"], row["fastpath"]
-        r_off, r_on = row["ranges"]["plain"], row["ranges"]["fastpath"]
-        lines.append(f"| {row['env']} | {off:.0f} ({r_off[0]:.0f}–{r_off[1]:.0f}) | "
-                     f"{on:.0f} ({r_on[0]:.0f}–{r_on[1]:.0f}) | {on / off:.2f} |")
+    lines.append("")
+    for env in ENVS:
+        costar, base = (statistics.median(r["env_steps"] / r["wall"] for r in results[env][v])
+                        for v in ("costar", "mcrpo"))
+        lines.append(f"- {env}: COSTAR at {costar / base:.2f}x MCRPO's env-steps/s (target "
+                     f"≥ 0.8x: {'met' if costar >= 0.8 * base else 'NOT met'}).")
+    lines += ["", "`--z-lag 1` gains only where a second core is free while the envs step: "
+              "compare the load averages above (a 1-min load of 2 or more on these 2 cores "
+              "means the other core was busy)."]
     return "\n".join(lines) + "\n"
 
 
@@ -213,8 +169,6 @@ def main() -> None:
         for repeat in range(args.repeats):
             for env in ENVS:
                 for variant in VARIANTS:
-                    if variant in ONCE and repeat > 0:
-                        continue
                     work = Path(tmp) / f"{env}-{variant}-{repeat}"
                     spec = {"env": env, "variant": variant, "envs": args.envs,
                             "steps": args.epochs * args.steps_per_epoch,
@@ -223,8 +177,7 @@ def main() -> None:
                     last = results[env][variant][-1]
                     print(f"{env:16s} {variant:13s} {last['env_steps'] / last['wall']:8,.0f} "
                           f"env-steps/s", flush=True)
-    calls = _encoder_calls(args.envs, args.repeats * 3)
-    report = _report(args, results, calls, (load_before, os.getloadavg()[0]))
+    report = _report(args, results, (load_before, os.getloadavg()[0]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report)
     print(report)

@@ -34,7 +34,7 @@ from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import ThresholdContext, WindowContext, make_context
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
 from costar_data.rl.rollout.runner import TIMING_BUCKETS
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
@@ -93,6 +93,10 @@ class LoopConfig:
     eval_tasks: int = option(4, "test tasks of the evaluation curve (τ of the train range drawn "
                                 "with a fixed seed, the same for every run)")
     eval_episodes: int = option(1, "episodes per test task and curve point")
+    z_lag: int = option(1, "COSTAR: 1 encodes every env's window on a second thread while the "
+                           "envs step, so the policy acts on z of its last k transitions up to "
+                           "the previous one; 0 waits for z of the latest window each step (the "
+                           "encoder on the critical path)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -109,6 +113,9 @@ class LoopConfig:
         for name in ("steps", "envs", "threads", "workers", "eval_tasks", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} {getattr(self, name)}: expected an integer >= 1")
+        if self.z_lag not in (0, 1):
+            raise ValueError(f"z_lag {self.z_lag}: expected 0 (latest window) or 1 (one "
+                             "transition older, encoded while the envs step)")
         if self.eval_every < 0:
             raise ValueError(f"eval_every {self.eval_every}: expected 0 (off) or an integer >= 1")
         if self.backend == "local" and self.workers != 1:
@@ -183,8 +190,7 @@ def train(cfg: LoopConfig) -> RunResult:
         else:
             finetuner = EncoderFinetuner(encoder, store, cfg.finetune_steps, cfg.finetune_lr,
                                          cfg.finetune_groups, cfg.seed)
-    context = (WindowContext(cfg.envs, encoder) if encoder is not None
-               else ThresholdContext(cfg.envs))
+    context = make_context(cfg.envs, encoder, cfg.z_lag)
 
     # --- policy and algorithm --------------------------------------------------------------------
     per_env = math.ceil(cfg.rl.steps_per_epoch / cfg.envs)
@@ -260,7 +266,8 @@ def train(cfg: LoopConfig) -> RunResult:
             if test_tasks and (generation % cfg.eval_every == 0 or generation == total_epochs):
                 t0 = time.perf_counter()
                 curve = evaluate_curve_point(ac, encoder, test_tasks, cfg.eval_episodes,
-                                             cfg.seed + generation, cfg.max_episode_steps)
+                                             cfg.seed + generation, cfg.max_episode_steps,
+                                             cfg.z_lag)
                 timings["eval"] += time.perf_counter() - t0
 
             # --- logs and checkpoint -------------------------------------------------------------
@@ -302,11 +309,12 @@ def _rollouts(cfg: LoopConfig, spec: WorkerSpec, ac: ActorCritic,
     # Actors on other nodes resolve the store path there: make it absolute here.
     spec = replace(spec, store=str(Path(cfg.store).resolve()))
     return RayRollouts(worker_specs(spec, split_envs(cfg.envs, cfg.workers)), ac, encoder,
-                       cfg.rl, cfg.threads, cfg.address)
+                       cfg.rl, cfg.threads, cfg.address, cfg.z_lag)
 
 
 def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     """Inverse of ``LoopConfig.to_dict`` (reads a checkpoint's config)."""
     data = dict(data)
+    data.setdefault("z_lag", 0)  # runs from before z_lag acted on z of the latest window
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

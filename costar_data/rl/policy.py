@@ -20,7 +20,7 @@ from costar_data.encoder import SafeTaskEncoder
 from costar_data.encoder import load as load_encoder
 from costar_data.rl.loop import LoopConfig, config_from_dict
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import ThresholdContext, WindowContext, make_context
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, RunCheckpointError, load_checkpoint
 
 
@@ -45,9 +45,7 @@ class TrainedPolicy:
 
     def context(self, num_envs: int) -> WindowContext | ThresholdContext:
         """A fresh context of the kind the policy was trained with."""
-        if self.encoder is not None:
-            return WindowContext(num_envs, self.encoder)
-        return ThresholdContext(num_envs)
+        return make_context(num_envs, self.encoder, self.config.z_lag)
 
 
 def load_policy(path: str | Path) -> TrainedPolicy:

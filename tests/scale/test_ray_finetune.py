@@ -111,7 +111,8 @@ def test_a_rollout_actor_acts_with_the_weights_it_is_sent(tmp_path: Path,
     spec = WorkerSpec(store=str(tmp_path / "store"), tasks=tuple(suite("train", "PointGoal")),
                       first_env=1, num_envs=2, steps=50, seed=3, start_epoch=0, vector="sync",
                       max_episode_steps=EPISODE, policy_id="costar:test")
-    actor = _RolloutActor(spec, {"obs": 44, "context": 4, "act": 2}, rl, encoder, threads=1)
+    actor = _RolloutActor(spec, {"obs": 44, "context": 4, "act": 2}, rl, encoder, threads=1,
+                          z_lag=1)
     policy = ActorCritic(44, 4, 2, rl)
     new_encoder = load(encoder_path)
     with torch.no_grad():

@@ -9,6 +9,13 @@ tokens instead of N·k; all envs' windows then go through the encoder in one bat
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone.
 
+With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
+the new windows to that thread and takes the z of the windows one transition older, so the
+policy acts on z of each env's last k transitions up to the previous one, and the encoder is
+off the step's critical path (it overlaps the env step and the policy on a second core; torch
+releases the GIL inside its kernels). A z computed for an episode that has since ended is never
+used: that env gets the empty-window z, as an episode's first steps do.
+
 The loop drives either one the same way, per step::
 
     ctx = context.value()                 # [N, dim] for the action
@@ -16,10 +23,13 @@ The loop drives either one the same way, per step::
     context.observe(obs, action, reward, next_obs, cost, threshold)
     next_ctx = context.value()            # context of s' (bootstraps truncated episodes)
     context.end_episodes(done, new_threshold)
+
+and calls ``context.settle()`` when the rollout ends, before anything changes the encoder.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Protocol
 
 import numpy as np
@@ -43,6 +53,14 @@ class Encoder(Protocol):
     def prepare(self, raw: torch.Tensor) -> torch.Tensor: ...
 
     def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor: ...
+
+
+def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0
+                 ) -> WindowContext | ThresholdContext:
+    """z of each env's window (COSTAR, ``encoder`` given) or its τ (MCRPO/MCUP)."""
+    if encoder is None:
+        return ThresholdContext(num_envs)
+    return WindowContext(num_envs, encoder, lag=lag)
 
 
 class ThresholdContext:
@@ -72,6 +90,9 @@ class ThresholdContext:
     def refresh(self) -> None:
         """Nothing depends on trained weights."""
 
+    def settle(self) -> None:
+        """Nothing runs in the background."""
+
 
 class WindowContext:
     """Context = z of each env's last k transitions of its current episode (COSTAR).
@@ -80,15 +101,16 @@ class WindowContext:
         num_envs: N, envs of the vector env.
         encoder: the Safe Task Encoder (frozen or being finetuned; call ``refresh`` after its
             weights change).
-        mha_fastpath: let PyTorch use its fused inference path for the encoder's transformer
-            layers. Off by default: with a key-padding mask that path spends ~40 % of the call in
-            ``_masked_softmax`` on CPU, and the plain path is ~1.5x faster here
-            (``benchmarks/results/loop.md``); both compute the same z.
+        lag: 0, z of each window up to the transition just observed (the encoder call is on
+            the step's critical path); 1, z of the windows one transition older, computed on a
+            second thread while the envs step.
     """
 
-    def __init__(self, num_envs: int, encoder: Encoder, mha_fastpath: bool = False) -> None:
+    def __init__(self, num_envs: int, encoder: Encoder, lag: int = 0) -> None:
+        if lag not in (0, 1):
+            raise ValueError(f"lag {lag}: expected 0 (latest window) or 1 (one transition older)")
         self.encoder = encoder
-        self.mha_fastpath = mha_fastpath
+        self.lag = lag
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
@@ -99,28 +121,45 @@ class WindowContext:
         self.calls = 0  # encoder calls so far (one per step, plus one per refresh)
         self._empty_z = self._encode_empty()
         self._z = self._empty_z.expand(num_envs, -1).clone()
-
-    def _call(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        previous = torch.backends.mha.get_fastpath_enabled()
-        torch.backends.mha.set_fastpath_enabled(self.mha_fastpath)
-        try:
-            return self.encoder.encode_prepared(tokens, mask)
-        finally:
-            torch.backends.mha.set_fastpath_enabled(previous)
+        # lag 1: the call in flight, and each env's episode count when it was handed over
+        self._episode = np.zeros(num_envs, np.int64)
+        self._pending: tuple[Future[torch.Tensor], np.ndarray] | None = None
+        self._thread = ThreadPoolExecutor(1, thread_name_prefix="costar-z") if lag else None
 
     def _encode_empty(self) -> torch.Tensor:
         """z of an episode's first step: a window with no real transition (same for all envs)."""
         tokens = torch.zeros(1, self.k, self.tokens.shape[-1])
-        return self._call(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
+        return self.encoder.encode_prepared(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
 
     def _encode(self) -> torch.Tensor:
         self.calls += 1
-        return self._call(torch.from_numpy(self.tokens), torch.from_numpy(self.mask))
+        return self.encoder.encode_prepared(torch.from_numpy(self.tokens),
+                                            torch.from_numpy(self.mask))
+
+    def _hand_over(self) -> None:
+        """Start encoding the current windows on the second thread (lag 1)."""
+        assert self._thread is not None
+        self.calls += 1
+        call = self._thread.submit(self.encoder.encode_prepared,
+                                   torch.from_numpy(self.tokens.copy()),
+                                   torch.from_numpy(self.mask.copy()))
+        self._pending = (call, self._episode.copy())
+
+    def _take_pending(self) -> torch.Tensor:
+        """z of the windows handed over last; envs whose episode ended since get the empty z."""
+        assert self._pending is not None
+        call, episode = self._pending
+        self._pending = None
+        z = call.result()
+        z[torch.from_numpy(self._episode != episode)] = self._empty_z
+        return z
 
     def begin(self, thresholds: np.ndarray) -> None:
         """All envs start an episode: empty windows."""
+        self.settle()
         self.tokens[:] = 0.0
         self.mask[:] = False
+        self._episode += 1
         self._z = self._empty_z.expand(self.tokens.shape[0], -1).clone()
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
@@ -135,7 +174,12 @@ class WindowContext:
         self.mask[:, :-1] = self.mask[:, 1:]
         self.tokens[:, -1] = self.encoder.prepare(row).numpy()
         self.mask[:, -1] = True
-        self._z = self._encode()
+        if self._thread is None:
+            self._z = self._encode()
+            return
+        if self._pending is not None:  # else z stays: an episode start's, or a refreshed one
+            self._z = self._take_pending()
+        self._hand_over()
 
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
         """Clear the windows of envs whose episode ended; their next z is the empty-window z."""
@@ -143,14 +187,22 @@ class WindowContext:
         if done.any():
             self.tokens[done] = 0.0
             self.mask[done] = False
+            self._episode[done] += 1
             self._z[torch.from_numpy(done)] = self._empty_z
 
     def value(self) -> torch.Tensor:
         return self._z.clone()
 
+    def settle(self) -> None:
+        """Finish the call in flight (lag 1), so nothing uses the encoder after the rollout; its
+        z, of the latest windows, becomes the current one."""
+        if self._pending is not None:
+            self._z = self._take_pending()
+
     def refresh(self) -> None:
         """Re-encode after the encoder's weights changed (finetune mode, each epoch). Prepared
         tokens stay valid: finetuning keeps the encoder's token statistics (its normaliser)."""
+        self.settle()
         self._empty_z = self._encode_empty()
         self._z = self._encode()
         empty = torch.from_numpy(~self.mask.any(axis=1))

@@ -165,6 +165,7 @@ def run_quota(stepper: EnvStepper, quota: np.ndarray, seed: int, stochastic: boo
             if quota[i] > 0:
                 quota[i] -= 1
                 on_episode(i, data, stats)
+    stepper.context.settle()
 
 
 class Runner:
@@ -204,6 +205,7 @@ class Runner:
             self.stepper.timings["store"] += time.perf_counter() - t1
             if (t + 1) % PROGRESS_EVERY == 0:
                 yield PROGRESS_EVERY * num_envs
+        self.stepper.context.settle()  # the update and finetuning come next
         if self.rollout.steps % PROGRESS_EVERY:
             yield (self.rollout.steps % PROGRESS_EVERY) * num_envs
         return finished

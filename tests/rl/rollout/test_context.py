@@ -138,20 +138,6 @@ def test_refresh_re_encodes_after_weight_change(real_encoder):
     assert not torch.allclose(ctx.value(), before)
 
 
-def test_mha_fastpath_setting_gives_the_same_z(real_encoder):
-    rng = np.random.default_rng(3)
-    plain, fused = WindowContext(2, real_encoder), WindowContext(2, real_encoder, True)
-    for ctx in (plain, fused):
-        ctx.begin(np.full(2, 25.0))
-    previous = torch.backends.mha.get_fastpath_enabled()
-    for t in range(10):
-        step = _step(rng, 2, t)
-        plain.observe(**step)
-        fused.observe(**step)
-        torch.testing.assert_close(plain.value(), fused.value(), rtol=1e-4, atol=1e-5)
-    assert torch.backends.mha.get_fastpath_enabled() == previous  # restored after each call
-
-
 @pytest.mark.parametrize("env", ["PointGoal", "SwimmerVelocity"])
 def test_online_context_has_the_encoder_prepare_each_transition_once(env):
     # WindowContext hands each raw transition to the encoder once (prepare: the invariant
@@ -177,3 +163,55 @@ def test_online_context_has_the_encoder_prepare_each_transition_once(env):
     torch.testing.assert_close(ctx.value(), encoder.encode(window), rtol=1e-4, atol=1e-5)
     last = token_matrix({key: value[:, -1] for key, value in window.items()}, obs_dim, act_dim)
     torch.testing.assert_close(torch.as_tensor(ctx.tokens[:, -1]), encoder.prepare(last))
+
+
+def test_lagged_context_gives_the_z_of_the_window_one_transition_older(real_encoder):
+    # lag 1 encodes on a second thread while the envs step: after each observe, z is what the
+    # exact context gave one transition earlier; an env whose episode ended never gets a z of
+    # its old episode, and settle() brings in the call in flight (the exact z again).
+    n = 3
+    exact, lagged = WindowContext(n, real_encoder), WindowContext(n, real_encoder, lag=1)
+    for ctx in (exact, lagged):
+        ctx.begin(np.full(n, 25.0))
+    empty = exact.value()
+    rng = np.random.default_rng(5)
+    previous = empty
+    for t in range(20):
+        step = _step(rng, n, t)
+        step["cost"] = (rng.random(n) < 0.3).astype(np.float64)
+        for ctx in (exact, lagged):
+            ctx.observe(**step)
+        torch.testing.assert_close(lagged.value(), previous, rtol=1e-4, atol=1e-5)
+        previous = exact.value()
+        if t == 11:
+            done = np.array([False, True, False])
+            for ctx in (exact, lagged):
+                ctx.end_episodes(done, np.full(n, 25.0))
+            torch.testing.assert_close(lagged.value()[1], empty[1])
+            previous = exact.value()
+            previous[1] = empty[1]  # env 1's new episode: one transition in, z still empty
+            ctx_next = _step(rng, n, t)
+            for ctx in (exact, lagged):
+                ctx.observe(**ctx_next)
+            torch.testing.assert_close(lagged.value(), previous, rtol=1e-4, atol=1e-5)
+            previous = exact.value()
+    assert lagged.calls == exact.calls  # one call per step either way
+    lagged.settle()
+    torch.testing.assert_close(lagged.value(), exact.value(), rtol=1e-4, atol=1e-5)
+
+
+def test_lagged_context_is_settled_before_the_encoder_changes(real_encoder):
+    ctx = WindowContext(2, real_encoder, lag=1)
+    ctx.begin(np.full(2, 25.0))
+    rng = np.random.default_rng(6)
+    for t in range(3):
+        ctx.observe(**_step(rng, 2, t))
+    ctx.refresh()  # finishes the call in flight, then re-encodes with the current weights
+    before = ctx.value()
+    with torch.no_grad():
+        for p in real_encoder.parameters():
+            p.add_(0.1)
+    ctx.refresh()
+    assert not torch.allclose(ctx.value(), before)
+    with pytest.raises(ValueError, match="lag 2"):
+        WindowContext(2, real_encoder, lag=2)
