@@ -99,6 +99,8 @@ def _fmt_range(values: list[float]) -> str:
 
 def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     command = "python benchmarks/loop.py" + (" --quick" if args.quick else "")
+    if set(args.variants) != set(VARIANTS):
+        command += " --variants " + " ".join(args.variants)
     lines = [
         "# Online loop throughput (costar-finetune)", "",
         f"Command: `{command}`  ",
@@ -137,7 +139,7 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                          f"{statistics.median(sps) / base:.2f} | " + " | ".join(split)
                          + f" | {rss_text} |")
     lines.append("")
-    for env in ENVS:
+    for env in ENVS if "costar" in results[next(iter(ENVS))] else ():
         costar, base = (statistics.median(r["env_steps"] / r["wall"] for r in results[env][v])
                         for v in ("costar", "mcrpo"))
         lines.append(f"- {env}: COSTAR at {costar / base:.2f}x MCRPO's env-steps/s (target "
@@ -155,6 +157,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="4,000-step epochs, 1 repeat")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
+                        help="variants to run (mcrpo always runs: the ratios are to it)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -164,11 +168,12 @@ def main() -> None:
     if args.quick:
         args.steps_per_epoch, args.repeats = 4_000, 1
     load_before = os.getloadavg()[0]
-    results: dict[str, dict[str, list[dict]]] = {env: {v: [] for v in VARIANTS} for env in ENVS}
+    variants = [v for v in VARIANTS if v in args.variants or v == "mcrpo"]
+    results: dict[str, dict[str, list[dict]]] = {env: {v: [] for v in variants} for env in ENVS}
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             for env in ENVS:
-                for variant in VARIANTS:
+                for variant in variants:
                     work = Path(tmp) / f"{env}-{variant}-{repeat}"
                     spec = {"env": env, "variant": variant, "envs": args.envs,
                             "steps": args.epochs * args.steps_per_epoch,

@@ -12,9 +12,12 @@ tokens instead of N·k; all envs' windows then go through the encoder in one bat
 With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
 the new windows to that thread and takes the z of the windows one transition older, so the
 policy acts on z of each env's last k transitions up to the previous one, and the encoder is
-off the step's critical path (it overlaps the env step and the policy on a second core; torch
-releases the GIL inside its kernels). A z computed for an episode that has since ended is never
-used: that env gets the empty-window z, as an episode's first steps do.
+off the step's critical path (it overlaps the env step and the policy on a second core). A z
+computed for an episode that has since ended is never used: that env gets the empty-window z,
+as an episode's first steps do. A torch module encoder is called through TorchScript traces of
+its ``encode_prepared`` (:class:`TracedCalls`): eager PyTorch takes the GIL back between its
+~100 small ops, so a call on the second thread waited for the env step's Python and overlapped
+nothing, while a trace runs its ops in C++ without the GIL (and is faster alone).
 
 The loop drives either one the same way, per step::
 
@@ -29,11 +32,14 @@ and calls ``context.settle()`` when the rollout ends, before anything changes th
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Protocol
 
 import numpy as np
 import torch
+from torch import nn
 
 from costar_data.encoder.features import token_dim, token_matrix
 
@@ -53,6 +59,47 @@ class Encoder(Protocol):
     def prepare(self, raw: torch.Tensor) -> torch.Tensor: ...
 
     def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor: ...
+
+
+class TracedCalls:
+    """``module.encode_prepared`` as TorchScript traces, one per (batch size, whether every
+    window is full): the inference path branches on the mask, which a trace fixes. The traces
+    share the module's parameters, so in-place weight updates (finetuning, a broadcast
+    ``load_state_dict``) reach them."""
+
+    def __init__(self, module: nn.Module) -> None:
+        self.module = module
+        self._traces: dict[tuple[int, bool], Callable[..., torch.Tensor]] = {}
+
+    def __call__(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        key = (int(tokens.shape[0]), bool(mask.all()))
+        trace = self._traces.get(key)
+        with torch.no_grad():
+            if trace is None:
+                trace = self._traces[key] = self._trace(tokens, mask)
+            return trace(tokens, mask)
+
+
+    def _trace(self, tokens: torch.Tensor, mask: torch.Tensor) -> Callable[..., torch.Tensor]:
+        """A trace for this key; the eager call where TorchScript is gone (it is deprecated in
+        torch 2.x: still there in the pinned 2.13, where it is what makes ``lag=1`` pay)."""
+        try:
+            with warnings.catch_warnings():  # the mask branch is fixed per key, see above
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                return torch.jit.trace(_EncodePrepared(self.module), (tokens, mask),
+                                       check_trace=False)
+        except (AttributeError, NotImplementedError):
+            return self.module.encode_prepared
+
+
+class _EncodePrepared(nn.Module):
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.encoder.encode_prepared(tokens, mask)
 
 
 def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0
@@ -111,6 +158,8 @@ class WindowContext:
             raise ValueError(f"lag {lag}: expected 0 (latest window) or 1 (one transition older)")
         self.encoder = encoder
         self.lag = lag
+        self._call: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = (
+            TracedCalls(encoder) if isinstance(encoder, nn.Module) else encoder.encode_prepared)
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
@@ -129,19 +178,17 @@ class WindowContext:
     def _encode_empty(self) -> torch.Tensor:
         """z of an episode's first step: a window with no real transition (same for all envs)."""
         tokens = torch.zeros(1, self.k, self.tokens.shape[-1])
-        return self.encoder.encode_prepared(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
+        return self._call(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
 
     def _encode(self) -> torch.Tensor:
         self.calls += 1
-        return self.encoder.encode_prepared(torch.from_numpy(self.tokens),
-                                            torch.from_numpy(self.mask))
+        return self._call(torch.from_numpy(self.tokens), torch.from_numpy(self.mask))
 
     def _hand_over(self) -> None:
         """Start encoding the current windows on the second thread (lag 1)."""
         assert self._thread is not None
         self.calls += 1
-        call = self._thread.submit(self.encoder.encode_prepared,
-                                   torch.from_numpy(self.tokens.copy()),
+        call = self._thread.submit(self._call, torch.from_numpy(self.tokens.copy()),
                                    torch.from_numpy(self.mask.copy()))
         self._pending = (call, self._episode.copy())
 

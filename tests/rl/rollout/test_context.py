@@ -11,7 +11,7 @@ import torch
 from costar_data.encoder.config import EncoderConfig
 from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import ThresholdContext, TracedCalls, WindowContext
 
 OBS, ACT = 3, 2
 
@@ -215,3 +215,27 @@ def test_lagged_context_is_settled_before_the_encoder_changes(real_encoder):
     assert not torch.allclose(ctx.value(), before)
     with pytest.raises(ValueError, match="lag 2"):
         WindowContext(2, real_encoder, lag=2)
+
+
+def test_traced_calls_give_encode_prepared_and_follow_weight_updates():
+    # The context calls a module encoder through TorchScript traces (no GIL during the call);
+    # they must equal encode_prepared for full and padded windows and see in-place updates.
+    cfg = EncoderConfig(window=8, width=16, heads=2, layers=2, ff_width=32, z_dim=4,
+                        residual_hidden=8)
+    torch.manual_seed(0)
+    encoder = SafeTaskEncoder(cfg, 8, 2, env="SwimmerVelocity")
+    calls = TracedCalls(encoder)
+    tokens = torch.randn(3, 8, encoder.features)
+    full = torch.ones(3, 8, dtype=torch.bool)
+    padded = full.clone()
+    padded[1, :5] = False
+    padded[2] = False  # an all-padding window
+    for mask in (full, padded, full, padded):
+        torch.testing.assert_close(calls(tokens, mask), encoder.encode_prepared(tokens, mask),
+                                   rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        for p in encoder.parameters():
+            p.mul_(1.5)
+    torch.testing.assert_close(calls(tokens, padded), encoder.encode_prepared(tokens, padded),
+                               rtol=1e-5, atol=1e-6)
+    assert encoder.training  # the model's mode is left as it was
