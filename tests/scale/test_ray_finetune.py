@@ -136,7 +136,7 @@ def test_a_rollout_actor_acts_with_the_weights_it_is_sent(tmp_path: Path,
 
 def _kill_a_worker_in_epoch_two(out: Path, killed: dict[str, Path]) -> None:
     """SIGKILL the actor writing the first epoch-2 segment, once it holds an episode."""
-    deadline = time.time() + 180
+    deadline = time.time() + 600  # a loaded machine takes minutes to reach epoch 2
     while time.time() < deadline:
         pending = out / PENDING_NAME
         if (out / "checkpoint.pt").exists() and pending.exists():
