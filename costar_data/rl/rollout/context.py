@@ -157,7 +157,6 @@ class WindowContext:
         if lag not in (0, 1):
             raise ValueError(f"lag {lag}: expected 0 (latest window) or 1 (one transition older)")
         self.encoder = encoder
-        self.lag = lag
         self._call: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = (
             TracedCalls(encoder) if isinstance(encoder, nn.Module) else encoder.encode_prepared)
         self.k = int(encoder.config.window)
