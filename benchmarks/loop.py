@@ -78,6 +78,7 @@ def _worker(spec: dict) -> dict:
     wall = time.perf_counter() - started
     timings = dict(result.timings)
     timings.pop("rollout")  # the learner's wait for the rollout: the buckets above, summed
+    timings.pop("checkpoint", None)  # small; "other" has always held it
     timings["other"] = wall - sum(timings.values())
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss

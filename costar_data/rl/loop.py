@@ -144,10 +144,15 @@ class RunResult:
     checkpoint: Path
     encoder_hash: str | None
     last: dict[str, float | int | str]  # the final epoch's log row
-    # seconds over the whole run: the TIMING_BUCKETS summed over rollout workers, "rollout" the
-    # learner's wall time waiting for them, "update", "finetune" and "eval" the learner's own
+    # seconds over the whole run (each epoch's are in progress.csv as time/<key>): the
+    # TIMING_BUCKETS summed over rollout workers, "rollout" the learner's wall time waiting for
+    # them, "update", "finetune", "eval" and "checkpoint" the learner's own
     timings: dict[str, float] = field(default_factory=dict)
 
+
+# What an epoch's row times (time/<key>), besides the previous epoch's checkpoint write: the
+# rollout workers' buckets, then the learner's wall time in each phase.
+TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 
 # Settings a resumed run must share with the run that wrote the checkpoint.
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
@@ -229,7 +234,8 @@ def train(cfg: LoopConfig) -> RunResult:
     rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
-    timings = dict.fromkeys((*TIMING_BUCKETS, "rollout", "update", "finetune", "eval"), 0.0)
+    timings = dict.fromkeys((*TIMED, "checkpoint"), 0.0)
+    checkpoint_s = 0.0  # the previous epoch's checkpoint write, logged in the next row
     test_tasks = curve_tasks(cfg.env, cfg.eval_tasks) if cfg.eval_every else []
     row: dict[str, float | int | str] = {}
     ckpt_path = out / CHECKPOINT_NAME
@@ -238,10 +244,11 @@ def train(cfg: LoopConfig) -> RunResult:
         for epoch in range(start_epoch, total_epochs):
             started = time.perf_counter()
             generation = epoch + 1
+            spent = dict.fromkeys(TIMED, 0.0) | {"checkpoint": checkpoint_s}
 
             # --- rollout: every finished episode into this epoch's segments --------------------
             rolled = rollouts.collect(generation, encoder_hash, partial(mark_pending, out), bar)
-            timings["rollout"] += time.perf_counter() - started
+            spent["rollout"] = time.perf_counter() - started
             segments.extend(rolled.segments)
             for stats in rolled.finished:
                 recent.add(stats)
@@ -251,7 +258,7 @@ def train(cfg: LoopConfig) -> RunResult:
             t0 = time.perf_counter()
             excess = recent.cost_excess(task_ids, cfg.rl.constraint)  # per task of the suite
             update = algo.update(rolled.rollout.batch(ac, cfg.rl), excess)
-            timings["update"] += time.perf_counter() - t0
+            spent["update"] = time.perf_counter() - t0
 
             # --- encoder finetuning on the grown store -----------------------------------------
             if finetuner is not None:
@@ -259,7 +266,7 @@ def train(cfg: LoopConfig) -> RunResult:
                 update |= finetuner.epoch(epoch)
                 encoder_hash = finetuner.save(out / "encoders" / f"epoch_{generation:04d}.pt")
                 rollouts.encoder_changed()
-                timings["finetune"] += time.perf_counter() - t0
+                spent["finetune"] = time.perf_counter() - t0
 
             # --- evaluation curve: the updated policy, deterministic, on fixed test tasks -------
             curve = dict.fromkeys(EVAL_COLUMNS, float("nan"))
@@ -268,20 +275,22 @@ def train(cfg: LoopConfig) -> RunResult:
                 curve = evaluate_curve_point(ac, encoder, test_tasks, cfg.eval_episodes,
                                              cfg.seed + generation, cfg.max_episode_steps,
                                              cfg.z_lag)
-                timings["eval"] += time.perf_counter() - t0
+                spent["eval"] = time.perf_counter() - t0
 
             # --- logs and checkpoint -------------------------------------------------------------
-            for key, value in rolled.timings.items():
-                timings[key] += value
+            spent |= rolled.timings
+            for key in TIMED:
+                timings[key] += spent[key]
             elapsed = time.perf_counter() - started
             summary = recent.summary()
             row = {"epoch": generation, "env_steps": env_steps,
                    **{f"charts/{k}": v for k, v in summary.items()},
                    "charts/episodes": len(rolled.finished),
                    "charts/steps_per_s": epoch_steps / elapsed,
-                   **update, **curve}
+                   **update, **curve, **{f"time/{k}": v for k, v in spent.items()}}
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
+            t0 = time.perf_counter()
             save_checkpoint(out, {
                 "config": cfg.to_dict(), "epoch": generation, "env_steps": env_steps,
                 "policy": ac.state_dict(), "algo": algo.state_dict(),
@@ -290,6 +299,8 @@ def train(cfg: LoopConfig) -> RunResult:
                 "segments": list(segments), "run_id": run_id, "encoder_hash": encoder_hash,
                 "dims": {"obs": obs_dim, "context": context.dim, "act": act_dim},
             })
+            checkpoint_s = time.perf_counter() - t0
+            timings["checkpoint"] += checkpoint_s
     except RolloutWorkerLostError as error:
         raise RolloutWorkerLostError(f"{error}; {ckpt_path} holds epoch {generation - 1}: run "
                                      f"again with --resume to redo epoch {generation}") from None

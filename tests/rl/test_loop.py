@@ -67,6 +67,15 @@ def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_pat
         rows = list(csv.DictReader(f))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
     assert {"charts/ep_cost", "charts/violation_rate", "charts/cost_step_fraction"} <= set(rows[0])
+    # where each epoch's time went, so a long run's split can be read off its log
+    for row in rows:
+        spent = {k[len("time/"):]: float(v) for k, v in row.items() if k.startswith("time/")}
+        assert {"env", "encoder", "policy", "rollout", "update", "checkpoint"} <= set(spent)
+        assert spent["env"] > 0 and spent["encoder"] > 0 and spent["update"] > 0
+        assert spent["env"] + spent["encoder"] + spent["policy"] <= spent["rollout"]
+        assert spent["rollout"] + spent["update"] < 1 / float(row["charts/steps_per_s"]) * EPOCH
+    assert float(rows[0]["time/checkpoint"]) == 0 < float(rows[1]["time/checkpoint"])
+    assert sum(float(r["time/update"]) for r in rows) == pytest.approx(result.timings["update"])
     assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
     state = load_checkpoint(result.checkpoint)
     assert state["epoch"] == 2 and state["segments"] == result.segments
