@@ -72,7 +72,11 @@ from costar_data.store import Store
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
 COST = RESULTS.with_name("conditioning-cost.md")
-VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"]}
+VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"],
+            "ours-1layer": ["--layers", "1"]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels)",
+                 "paper": "paper (raw tokens, task labels)",
+                 "ours-1layer": "ours, 1 transformer layer (half the online call)"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
@@ -211,38 +215,40 @@ def _header(command: str) -> list[str]:
 
 def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
     command = "python benchmarks/conditioning.py probe " + " ".join(sys.argv[2:])
+    shown = [v for v in VARIANTS if any(key.split("/")[1] == v for key in rows)]
     lines = ["# Conditioning: the active constraint in z", "", *_header(command.strip()),
              "## Current-constraint probe (balanced accuracy, held-out store of seed 1)", "",
-             "| env | target | ours (invariant tokens, constraint labels) | paper (raw tokens, "
-             "task labels) | windows fit / scored |", "|---|---:|---:|---:|---:|"]
+             "| env | target | " + " | ".join(VARIANT_NAMES[v] for v in shown)
+             + " | windows fit / scored |", "|---|---:|" + "---:|" * len(shown) + "---:|"]
     envs = [env for env in TARGETS if any(key.startswith(f"{env}/") for key in rows)]
     for env in envs:
         cells = []
-        for variant in ("ours", "paper"):
+        for variant in shown:
             values = [rows[key]["accuracy"] for key in rows if key.startswith(f"{env}/{variant}/")]
             cells.append(_fmt(values) if values else "-")
         one = next(rows[key] for key in rows if key.startswith(f"{env}/"))
-        lines.append(f"| {env} | {TARGETS[env]:.2f} | {cells[0]} | {cells[1]} | "
-                     f"{one['windows_fit']} / {one['windows_test']} |")
+        lines.append(f"| {env} | {TARGETS[env]:.2f} | " + " | ".join(cells)
+                     + f" | {one['windows_fit']} / {one['windows_test']} |")
     lines += ["", "## Switch latency of the online z (steps after t = 500; median over held-out "
               f"episodes, per encoder seed; {STABLE} consecutive steps read as the new "
-              "constraint)", "", "| env | schedule | ours | paper |", "|---|---|---:|---:|"]
+              "constraint)", "", "| env | schedule | " + " | ".join(shown) + " |",
+              "|---|---|" + "---:|" * len(shown)]
     for env in envs:
         schedules = sorted({s for key in rows if key.startswith(f"{env}/")
                             for s in rows[key]["latency"]})
         for schedule in schedules:
             cells = []
-            for variant in ("ours", "paper"):
+            for variant in shown:
                 medians = [float(np.median(rows[key]["latency"][schedule])) for key in rows
                            if key.startswith(f"{env}/{variant}/")]
                 cells.append(", ".join(f"{m:g}" for m in medians) or "-")
-            lines.append(f"| {env} | {schedule} | {cells[0]} | {cells[1]} |")
+            lines.append(f"| {env} | {schedule} | " + " | ".join(cells) + " |")
     if any(key.startswith("train/") for key in rows):
         lines += ["", "## Train suite (PointGoal, 8 τ, A>B@500): the pretraining run's held-out "
                   "metrics", "", "| variant | task accuracy | MI bound / log N (tasks) | "
                   "constraint-label accuracy | MI bound / log N (labels) |",
                   "|---|---:|---:|---:|---:|"]
-        for variant in ("ours", "paper"):
+        for variant in shown:
             picked = [rows[key] for key in rows if key.startswith(f"train/{variant}/")]
             if not picked:
                 continue
@@ -256,8 +262,16 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
             else:
                 cells += ["-", "-"]
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
-    RESULTS.write_text("\n".join(lines) + "\n")
+    RESULTS.write_text("\n".join(lines) + "\n" + _hand_written(RESULTS))
     print(f"wrote {RESULTS}")
+
+
+def _hand_written(path: Path) -> str:
+    """The results file's notes from its first '(written by hand' heading on, kept on rewrite."""
+    text = path.read_text() if path.exists() else ""
+    start = next((i for i, line in enumerate(text.splitlines(keepends=True))
+                  if line.startswith("## ") and "(written by hand" in line), None)
+    return "" if start is None else "\n" + "".join(text.splitlines(keepends=True)[start:])
 
 
 def features(args: argparse.Namespace) -> None:
