@@ -351,11 +351,7 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
              "env-steps/s of epochs without an evaluation-curve point, and how much longer an "
              "epoch with one takes; from the driver's ledger (`cpu_seconds.json`): the CPU "
              "hours of the `costar-finetune` processes (an epoch killed mid-way is not in "
-             "it). The loop's finer timers (policy, env, encoder, buffers, store writes, "
-             "update, finetune) are not written to any run file, so the study cannot split a "
-             "run further (`benchmarks/results/loop.md` has that split for 20k-step runs); "
-             "the differences between methods bound the extra parts: encoder = costar − "
-             "mcrpo, finetune = costar-finetune − costar.", "",
+             "it).", "",
              "| method | runs | wall h per run | CPU h per run | env-steps/s (no eval) | "
              "eval point, s | checkpoint MB |", "|---|---|---|---|---|---|---|"]
     for m, group in runs.items():
@@ -369,7 +365,39 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
                      f"{_fmt(plain, ',.0f', np.median)} | {_fmt(extra, '.1f')} | {ckpt:.2f} |")
     rest = [f"{k} {ledger[k] / 3600:.2f}" for k in (OFFLINE, EVAL, RANDOM_CPU) if k in ledger]
     lines += ["", f"Other CPU hours: {', '.join(rest) or 'none recorded'}; all together "
-              f"{sum(ledger.values()) / 3600:.2f}."]
+              f"{sum(ledger.values()) / 3600:.2f}.", "", *_split(runs)]
+    return [*lines, ""]
+
+
+SPLIT = ("env", "encoder", "policy", "buffers", "store", "update", "finetune", "eval",
+         "checkpoint")
+
+
+def _split(runs: dict[str, list[Path]]) -> list[str]:
+    """Share of the runs' epoch wall time in each of the loop's timers (``time/<part>`` columns
+    of progress.csv; epochs logged before the loop wrote them are left out)."""
+    lines = ["Share of the epochs' wall time per part, summed over a method's runs "
+             "(progress.csv `time/*`): env = `VectorEnv.step`; encoder = window update + the "
+             "wait for the batched encoder call; policy = actor sampling; buffers = rollout "
+             "buffers; store = episode writes; update = GAE + CRPO/CUP + critics; finetune = "
+             "encoder finetuning; eval = evaluation-curve points; checkpoint = the checkpoint "
+             "writes; other = the rest.", "",
+             "| method | epochs timed | " + " | ".join(SPLIT) + " | other |",
+             "|---|---|" + "---|" * (len(SPLIT) + 1)]
+    for m, group in runs.items():
+        logs = [progress(r) for r in group]
+        timed = [(log, ~np.isnan(log["time/env"])) for log in logs if "time/env" in log]
+        if not timed:
+            lines.append(f"| {m} | 0 | " + " | ".join("-" * (len(SPLIT) + 1)) + " |")
+            continue
+        wall = sum(float((np.diff(np.concatenate([[0.0], log["env_steps"]]))[keep]
+                          / log["charts/steps_per_s"][keep]).sum()) for log, keep in timed)
+        parts = [sum(float(np.nansum(log.get(f"time/{k}", np.zeros(1))[keep]))
+                     for log, keep in timed) for k in SPLIT]
+        wall += parts[-1]  # the epoch's logged rate stops before its checkpoint write
+        shares = [*parts, wall - sum(parts)]
+        lines.append(f"| {m} | {sum(int(keep.sum()) for _, keep in timed)} | "
+                     + " | ".join(f"{100 * v / wall:.0f} %" for v in shares) + " |")
     return [*lines, ""]
 
 
