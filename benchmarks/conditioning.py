@@ -73,10 +73,11 @@ RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
 COST = RESULTS.with_name("conditioning-cost.md")
 VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"],
-            "ours-1layer": ["--layers", "1"]}
+            "ours-1layer": ["--layers", "1"], "ours-recent": ["--labels", "recent"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels)",
                  "paper": "paper (raw tokens, task labels)",
-                 "ours-1layer": "ours, 1 transformer layer (half the online call)"}
+                 "ours-1layer": "ours, 1 transformer layer (half the online call)",
+                 "ours-recent": "ours, labels by the last k/4 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

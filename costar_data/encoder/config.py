@@ -12,7 +12,7 @@ from typing import Any
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
 TOKENS = ("paper", "invariant")  # token layouts, see tokens.py
-LABELS = ("task", "constraint")  # contrastive labels, see windows.py
+LABELS = ("task", "constraint", "recent")  # contrastive labels, see windows.py
 
 
 def _field(default: Any, help: str, **extra: Any) -> Any:
@@ -86,8 +86,9 @@ class PretrainConfig:
     labels: str = _field(
         "constraint",
         "contrastive labels: 'constraint' (the cost function and τ active over the window; "
-        "windows across a switch are not drawn; positives from different episodes) or 'task' "
-        "(the paper's: the task id, any window, positives from any episode)",
+        "windows across a switch are not drawn; positives from different episodes), 'recent' "
+        "(as constraint, over the window's last k/4 steps: z follows a switch sooner) or "
+        "'task' (the paper's: the task id, any window, positives from any episode)",
         choices=LABELS,
     )
     groups: int = _field(

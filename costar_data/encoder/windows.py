@@ -15,6 +15,10 @@ Contrastive labels (``labels``):
   before step 500 share a label instead of being each other's negatives. Windows that straddle a
   switch have no label and are never drawn for pairs; the positive of an anchor comes from a
   *different episode* of its label, so an encoder cannot pass by fingerprinting an episode.
+* ``recent``: as ``constraint``, but over the window's last k / 4 steps only
+  (``recent_steps``): a window that crossed a switch at least k / 4 steps ago is drawn, labelled
+  by the new constraint, so the encoder learns to read the newest transitions and the online z
+  follows a switch sooner (benchmarks/results/conditioning.md, switch latency).
 * ``task``: the COSTAR paper's: the label is the task id, any window (also across the switch),
   the positive from any episode of the task.
 """
@@ -33,7 +37,12 @@ from costar_data.encoder.tokens import DEFAULT_TOKENS, TokenLayout
 from costar_data.tasks import TaskSpec
 
 SPLITS = ("train", "heldout")
-LABELS = ("task", "constraint")
+LABELS = ("task", "constraint", "recent")
+
+
+def recent_steps(window: int) -> int:
+    """Steps at a window's end whose constraint a ``recent`` label is: k / 4 (16 of 64)."""
+    return max(1, window // 4)
 REQUIRED_FIELDS = (*TOKEN_FIELDS, "episode", "t")
 
 
@@ -217,7 +226,8 @@ class WindowSampler:
         horizon = int(t.max(initial=0)) + 1
         per_step = np.array([self._label_index(spec.constraint_at(step).id)
                              for step in range(horizon)], dtype=np.int64)
-        first = np.maximum(t - (self.window - 1), 0)
+        span = recent_steps(self.window) if self.labels == "recent" else self.window
+        first = np.maximum(t - (span - 1), 0)
         return np.where(per_step[first] == per_step[t], per_step[t], -1)
 
     def _prepare(self, task_indices: Iterable[int], arrays: Sequence[Mapping[str, np.ndarray]],
@@ -379,7 +389,7 @@ class WindowSampler:
     ) -> PairBatch:
         """``groups`` InfoNCE problems, each over ``n_tasks`` distinct labels × 2 windows.
 
-        ``distinct_episodes`` (default: True under ``labels="constraint"``) draws the positive
+        ``distinct_episodes`` (default: True unless ``labels="task"``) draws the positive
         from another episode than its anchor (uniformly from the label's rows outside the
         anchor's episode).
         """
@@ -393,7 +403,7 @@ class WindowSampler:
         scores = torch.rand(groups, self.n_labels, generator=gen, device=self.device)
         label = scores.argsort(dim=-1)[:, :n_tasks]
         anchor = self._draw_positions(pool, label, gen, names, split)
-        if not (self.labels == "constraint" if distinct_episodes is None else distinct_episodes):
+        if not (self.labels != "task" if distinct_episodes is None else distinct_episodes):
             positive = self._draw_positions(pool, label, gen, names, split)
         else:
             single = pool.key_episodes[label] < 2

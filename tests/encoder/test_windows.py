@@ -4,7 +4,7 @@ import torch
 
 from costar_data.encoder.errors import EncoderDataError
 from costar_data.encoder.features import Normaliser, token_dim
-from costar_data.encoder.windows import WindowSampler
+from costar_data.encoder.windows import WindowSampler, recent_steps
 from costar_data.tasks import TaskSpec
 
 K = 32
@@ -180,6 +180,24 @@ def test_constraint_labels_skip_straddling_windows_and_pair_across_episodes(mult
     # A>B@500 before step 500 are positives of each other, not negatives.
     crossed = pairs.anchor.task != pairs.positive.task
     assert crossed.float().mean() > 0.3
+
+
+def test_recent_labels_draw_windows_past_a_switch_by_their_last_steps(multi_store) -> None:
+    k = 32
+    tasks, sampler = _multi_sampler(multi_store, "recent", k)
+    recent = recent_steps(k)
+    pairs = sampler.sample_pairs(400, 4)
+    crossing = 0
+    for batch in (pairs.anchor, pairs.positive):
+        task, label, t_last = batch.task.numpy(), batch.label.numpy(), batch.t_last.numpy()
+        for i in np.ndindex(task.shape):
+            spec, end = tasks[task[i]], int(t_last[i])
+            active = spec.constraint_at(end).id
+            assert sampler.label_ids[label[i]] == active
+            assert spec.constraint_at(max(end - recent + 1, 0)).id == active  # last k/4 steps
+            crossing += spec.constraint_at(max(end - k + 1, 0)).id != active
+    assert crossing > 0  # windows that began under the old constraint are drawn, by the new one
+    assert not (pairs.anchor.episode == pairs.positive.episode).any()
 
 
 def test_task_labels_keep_the_papers_pairs(multi_store) -> None:
