@@ -14,6 +14,8 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   critical path;
 - ``costar-k32``: the default with a k = 32 encoder (half the tokens per window), to show what
   the window length costs (a variant, not the default);
+- ``costar-1layer``: the default with a 1-layer transformer (same k = 64 and width): what the
+  encoder's depth costs; its probe accuracy and switch latency are in conditioning.md;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -46,11 +48,12 @@ VARIANTS = {
     "costar": {"algo": "costar", "vector": "sync"},
     "costar-lag0": {"algo": "costar", "vector": "sync", "z_lag": 0},
     "costar-k32": {"algo": "costar", "vector": "sync"},
+    "costar-1layer": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
-ENCODERS = {"costar-k32": {"window": 32}}
+ENCODERS = {"costar-k32": {"window": 32}, "costar-1layer": {"layers": 1}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -140,11 +143,14 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                          f"{statistics.median(sps) / base:.2f} | " + " | ".join(split)
                          + f" | {rss_text} |")
     lines.append("")
-    for env in ENVS if "costar" in results[next(iter(ENVS))] else ():
-        costar, base = (statistics.median(r["env_steps"] / r["wall"] for r in results[env][v])
-                        for v in ("costar", "mcrpo"))
-        lines.append(f"- {env}: COSTAR at {costar / base:.2f}x MCRPO's env-steps/s (target "
-                     f"≥ 0.8x: {'met' if costar >= 0.8 * base else 'NOT met'}).")
+    for env in ENVS:
+        base = statistics.median(r["env_steps"] / r["wall"] for r in results[env]["mcrpo"])
+        for variant in ("costar", "costar-1layer"):
+            if variant not in results[env]:
+                continue
+            sps = statistics.median(r["env_steps"] / r["wall"] for r in results[env][variant])
+            lines.append(f"- {env}: {variant} at {sps / base:.2f}x MCRPO's env-steps/s (target "
+                         f"≥ 0.8x: {'met' if sps >= 0.8 * base else 'NOT met'}).")
     lines += ["", "`--z-lag 1` gains only where a second core is free while the envs step: "
               "compare the load averages above (a 1-min load of 2 or more on these 2 cores "
               "means the other core was busy)."]
