@@ -142,3 +142,16 @@ def test_a_run_checkpoint_from_before_per_task_constraints_is_refused_in_one_lin
     with pytest.raises(RunCheckpointError, match=r"format 'costar-run/1'.*train again") as info:
         load_checkpoint(path)
     assert "\n" not in str(info.value)
+
+
+def test_a_costar_run_1_checkpoint_with_per_task_state_is_read_as_costar_run_2(tmp_path):
+    # /1 files written between per-task constraints and the format bump hold /2's payload.
+    import torch
+
+    from costar_data.rl.run.checkpoint import FORMAT, load_checkpoint
+    path = tmp_path / "checkpoint.pt"
+    payload = {"format": "costar-run/1", "recent": {"all": [], "by_task": {}},
+               "config": {"rl": {"center_cost_adv": True}}, "epoch": 3}
+    torch.save(payload, path)
+    loaded = load_checkpoint(path)
+    assert loaded["format"] == FORMAT and loaded["epoch"] == 3

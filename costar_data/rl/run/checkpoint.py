@@ -24,6 +24,7 @@ import torch
 # 2: per-task constraint state (RecentEpisodes by task, one CUP multiplier per task, CRPO sample
 # counts) and RLConfig's center_cost_adv; a costar-run/1 run cannot be resumed or evaluated.
 FORMAT = "costar-run/2"
+LEGACY_FORMAT = "costar-run/1"
 CHECKPOINT_NAME = "checkpoint.pt"
 PENDING_NAME = "pending.json"
 
@@ -60,10 +61,22 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         reason = type(error).__name__
         raise RunCheckpointError(f"{path}: damaged run checkpoint ({reason})") from None
     found = payload.get("format") if isinstance(payload, dict) else None
+    if found == LEGACY_FORMAT and _has_per_task_state(payload):
+        return payload | {"format": FORMAT}
     if found != FORMAT:
         raise RunCheckpointError(f"{path}: not a {FORMAT} checkpoint (format {found!r}; "
                                  f"costar-run/1 runs predate per-task constraints: train again)")
     return payload
+
+
+def _has_per_task_state(payload: dict[str, Any]) -> bool:
+    """A costar-run/1 file written after per-task constraints landed (the format was bumped
+    later, in c99fd54) holds exactly costar-run/2's payload: per-task episode costs and
+    ``center_cost_adv``; it is read as /2. One from before lacks them and is refused."""
+    recent, config = payload.get("recent"), payload.get("config")
+    rl = config.get("rl") if isinstance(config, dict) else None
+    return (isinstance(recent, dict) and "by_task" in recent
+            and isinstance(rl, dict) and "center_cost_adv" in rl)
 
 
 def mark_pending(out: Path, segments: Sequence[tuple[str | Path, str | Path]]) -> None:
