@@ -64,3 +64,12 @@ def pretrained_encoder(store: Path, out: Path, collections: list[list[str]],
         run_cli(["costar-pretrain-encoder", "--store", str(store), "--out", str(out),
                  "--quiet", *pretrain])
     return out / "encoder.pt"
+
+
+def hand_written(path: Path) -> str:
+    """A results file's notes from its first '## … (written by hand' heading on, so that
+    regenerating the tables above keeps them."""
+    lines = (path.read_text() if path.exists() else "").splitlines(keepends=True)
+    start = next((i for i, line in enumerate(lines)
+                  if line.startswith("## ") and "(written by hand" in line), None)
+    return "" if start is None else "\n" + "".join(lines[start:])

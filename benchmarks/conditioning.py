@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from _runs import hand_written
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
 from costar_data.encoder.data import open_store, store_sampler
@@ -263,16 +264,9 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
             else:
                 cells += ["-", "-"]
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
-    RESULTS.write_text("\n".join(lines) + "\n" + _hand_written(RESULTS))
+    RESULTS.write_text("\n".join(lines) + "\n" + hand_written(RESULTS))
     print(f"wrote {RESULTS}")
 
-
-def _hand_written(path: Path) -> str:
-    """The results file's notes from its first '(written by hand' heading on, kept on rewrite."""
-    text = path.read_text() if path.exists() else ""
-    start = next((i for i, line in enumerate(text.splitlines(keepends=True))
-                  if line.startswith("## ") and "(written by hand" in line), None)
-    return "" if start is None else "\n" + "".join(text.splitlines(keepends=True)[start:])
 
 
 def features(args: argparse.Namespace) -> None:

@@ -7,16 +7,19 @@
 For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder), each
 constraint rule (``task``: per-task decisions, the default; ``pooled``: the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
-deterministic evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
-(``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs). Reported per
-run: mean episodic cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the
-share of τ whose mean cost is within τ + η, and the mean return. Runs live under ``--out`` and
+evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
+(``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the
+policy's mean action (``costar-eval``'s default) and with sampled actions (``--stochastic``: the
+policy CRPO trains and constrains). Reported per run and mode: mean episodic cost per τ,
+Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the share of τ whose mean cost is
+within τ + η, and the mean return. Runs live under ``--out`` and
 resume: a finished run is skipped, an unfinished one continues from its checkpoint, and evaluations
 are cached next to each run, so the results file is regenerated from what is on disk.
 
 COSTAR needs an encoder: without ``--encoder``, the env's train suite is collected with
-``costar-collect``'s defaults into ``<out>/<env>/store`` and an encoder pretrained on it with
-``costar-pretrain-encoder``'s defaults.
+``costar-collect --episodes <--offline-episodes>`` (10 per task, as the conditioning stores)
+into ``<out>/<env>/store`` and an encoder pretrained on it with ``costar-pretrain-encoder``'s
+defaults.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _runs import finished, pretrained_encoder
+from _runs import finished, hand_written, pretrained_encoder
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.evaluate import evaluate_task
@@ -64,8 +67,9 @@ def _encoder(args: argparse.Namespace, root: Path) -> str:
     """The encoder COSTAR runs use: ``--encoder``, or one pretrained here with the defaults."""
     if args.encoder:
         return args.encoder
+    per_task = ["--episodes", str(args.offline_episodes)]
     return str(pretrained_encoder(root / "store", root / "encoder",
-                                  [["--env", args.env, "--suite", "train"]]))
+                                  [["--env", args.env, "--suite", "train", *per_task]]))
 
 
 def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int,
@@ -81,9 +85,13 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
     return run
 
 
-def _evaluate(args: argparse.Namespace, run: Path) -> dict:
-    """Evaluation per τ, cached in ``<run>/tau_eval.json`` for the checkpoint's epoch."""
-    cache = run / "tau_eval.json"
+MODES = {"deterministic": "tau_eval.json", "stochastic": "tau_eval_stochastic.json"}
+
+
+def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
+    """Evaluation per τ in ``mode``, cached in ``<run>/<MODES[mode]>`` for the checkpoint's
+    epoch."""
+    cache = run / MODES[mode]
     epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
     if cache.exists():
         saved = json.loads(cache.read_text())
@@ -93,7 +101,8 @@ def _evaluate(args: argparse.Namespace, run: Path) -> dict:
     rows = []
     for tau in TAUS:
         task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
-        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=12345)
+        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=12345,
+                               stochastic=mode == "stochastic")
         rows.append(result.row())
     saved = {"epoch": epoch, "episodes": args.episodes, "rows": rows}
     cache.write_text(json.dumps(saved, indent=1))
@@ -109,35 +118,40 @@ def _summary(saved: dict, distance: float) -> dict:
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
-def _plot(path: Path, env: str, summaries: dict[tuple[str, str, int], dict]) -> None:
+Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
+
+
+def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
     colours = {"mcrpo": "tab:blue", "costar": "tab:red"}
-    for (algo, rule, _seed), s in sorted(summaries.items()):
-        ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
-                linestyle="-" if rule == "task" else "--", alpha=0.8, linewidth=1.2)
-    ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
-    algos = {a for a, _, _ in summaries}
-    rules = {r for _, r, _ in summaries}
+    for ax, mode in zip(axes, MODES, strict=True):
+        for (algo, rule, _seed, m), s in sorted(summaries.items()):
+            if m == mode:
+                ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
+                        linestyle="-" if rule == "task" else "--", alpha=0.8, linewidth=1.2)
+        ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
+        ax.set_xlabel("threshold τ of the evaluation task")
+        ax.set_title(f"{mode} policy")
+    algos = {a for a, _, _, _ in summaries}
+    rules = {r for _, r, _, _ in summaries}
     handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items() if a in algos]
     handles += [plt.Line2D([], [], color="gray", linestyle=ls, label=f"constraint {r}")
                 for r, ls in (("task", "-"), ("pooled", "--")) if r in rules]
     handles.append(plt.Line2D([], [], color="black", linewidth=0.8, label="cost = τ"))
-    ax.legend(handles=handles, fontsize=8)
-    ax.set_xlabel("threshold τ of the evaluation task")
-    ax.set_ylabel("mean episodic cost (deterministic policy)")
-    ax.set_title(f"{env}: does cost follow τ? (one line per run)")
-    ax.set_ylim(bottom=0)
+    axes[0].legend(handles=handles, fontsize=8)
+    axes[0].set_ylabel("mean episodic cost")
+    axes[0].set_ylim(bottom=0)
+    fig.suptitle(f"{env}: does cost follow τ? (one line per run)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def _write(args: argparse.Namespace, summaries: dict[tuple[str, str, int], dict],
-           command: str) -> Path:
+def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -> Path:
     distance = RLConfig().distance
     stem = f"tau-behaviour-{args.env}"
     plot = RESULTS / f"{stem}.png"
@@ -149,26 +163,31 @@ def _write(args: argparse.Namespace, summaries: dict[tuple[str, str, int], dict]
         f"Run: {now}; machine {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}  ",
         f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
-        f"hyperparameters; evaluation: {args.episodes} deterministic episodes per τ on "
-        f"`{DEFAULT_SCHEDULE[args.env]}`.  ",
+        f"hyperparameters; evaluation: {args.episodes} episodes per τ on "
+        f"`{DEFAULT_SCHEDULE[args.env]}`, once with the policy's mean action (deterministic, "
+        f"`costar-eval`'s default) and once sampling actions (stochastic, `--stochastic`: the "
+        f"policy CRPO trains and whose expected cost its constraint is about).  ",
         f"Target (issue #10): Spearman ρ(τ, mean cost) ≥ {TARGET_RHO} per seed; η = {distance}.",
-        "", "| method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
+        "", "| policy | method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
         + " | ρ | τ with cost ≤ τ+η | mean return |",
-        "|---|---|---|" + "---|" * len(TAUS) + "---|---|---|",
+        "|---|---|---|---|" + "---|" * len(TAUS) + "---|---|---|",
     ]
-    for (algo, rule, seed), s in sorted(summaries.items()):
-        lines.append(f"| {algo} | {rule} | {seed} | "
+    order = sorted(summaries, key=lambda k: (list(MODES).index(k[3]), k[:3]))
+    for algo, rule, seed, mode in order:
+        s = summaries[(algo, rule, seed, mode)]
+        lines.append(f"| {mode} | {algo} | {rule} | {seed} | "
                      + " | ".join(f"{c:.1f}" for c in s["cost"])
                      + f" | {s['rho']:.2f} | {s['within']:.0%} | {s['return']:.2f} |")
-    lines += ["", "Per method and rule: seeds meeting ρ ≥ 0.8.", ""]
-    for algo, rule in sorted({(a, r) for a, r, _ in summaries}):
-        seeds = [s for (a, r, _), s in summaries.items() if (a, r) == (algo, rule)]
-        met = sum(s["rho"] >= TARGET_RHO for s in seeds)
-        rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
-        lines.append(f"- {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
+    lines += ["", "Per policy, method and rule: seeds meeting ρ ≥ 0.8.", ""]
+    for mode in MODES:
+        for algo, rule in sorted({(a, r) for a, r, _, m in summaries if m == mode}):
+            seeds = [s for (a, r, _, m), s in summaries.items() if (a, r, m) == (algo, rule, mode)]
+            met = sum(s["rho"] >= TARGET_RHO for s in seeds)
+            rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
+            lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
     lines += ["", f"![cost against τ]({plot.name})", ""]
     out = RESULTS / f"{stem}.md"
-    out.write_text("\n".join(lines))
+    out.write_text("\n".join(lines) + "\n" + hand_written(out))
     return out
 
 
@@ -184,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constraint rules (RLConfig.constraint)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per τ")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
+    p.add_argument("--offline-episodes", type=int, default=10,
+                   help="episodes per task of the store costar's encoder is pretrained on")
     p.add_argument("--encoder", default=None, help="encoder checkpoint for costar (default: "
                    "pretrain one on the env's train suite)")
     p.add_argument("--out", type=Path, default=Path("runs/tau-behaviour"), help="runs root")
@@ -208,7 +229,9 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"skipped {run}: not finished (run without --report-only to train)")
                     continue
                 run = _train(args, root, algo, rule, seed, encoder if algo == "costar" else None)
-                summaries[(algo, rule, seed)] = _summary(_evaluate(args, run), distance)
+                for mode in MODES:
+                    summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
+                                                                   distance)
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
     print(f"wrote {_write(args, summaries, command.strip())}")
