@@ -85,6 +85,7 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
     return run
 
 
+EVAL_SEED = 12345  # env seeds and, for sampled actions, the noise of every evaluation
 MODES = {"deterministic": "tau_eval.json", "stochastic": "tau_eval_stochastic.json"}
 
 
@@ -95,16 +96,18 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
     epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
     if cache.exists():
         saved = json.loads(cache.read_text())
-        if saved["epoch"] == epoch and saved["episodes"] == args.episodes:
+        # stochastic evaluations repeat only since their noise is seeded (EVAL_SEED)
+        seeded = mode == "deterministic" or saved.get("seed") == EVAL_SEED
+        if saved["epoch"] == epoch and saved["episodes"] == args.episodes and seeded:
             return saved
     policy = load_policy(run)
     rows = []
     for tau in TAUS:
         task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
-        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=12345,
+        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=EVAL_SEED,
                                stochastic=mode == "stochastic")
         rows.append(result.row())
-    saved = {"epoch": epoch, "episodes": args.episodes, "rows": rows}
+    saved = {"epoch": epoch, "episodes": args.episodes, "seed": EVAL_SEED, "rows": rows}
     cache.write_text(json.dumps(saved, indent=1))
     return saved
 

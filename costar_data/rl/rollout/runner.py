@@ -105,8 +105,10 @@ class EnvStepper:
         self.recorder.start(np.ones(self.envs.num_envs, bool), info["task_id"])
         self.context.begin(info["threshold"])
 
-    def step(self, deterministic: bool = False) -> Transition:
-        """Act, step the envs, and record the transition in the windows and episodes."""
+    def step(self, deterministic: bool = False,
+             generator: torch.Generator | None = None) -> Transition:
+        """Act, step the envs, and record the transition in the windows and episodes;
+        ``generator`` draws the action noise (the global torch RNG when None)."""
         clock, timings = time.perf_counter, self.timings
         t0 = clock()
         raw = torch.cat([torch.from_numpy(self.obs), self.context.value()], dim=-1)
@@ -115,7 +117,7 @@ class EnvStepper:
             if self.epoch_norm is not None:
                 self.epoch_norm.update(raw)
         x = self.ac.norm(raw)
-        action, logp = self.ac.act(x, deterministic)
+        action, logp = self.ac.act(x, deterministic, generator)
         action_np = action.numpy()
         executed = np.clip(action_np, self.low, self.high)
         t1 = clock()
@@ -156,11 +158,13 @@ def run_quota(stepper: EnvStepper, quota: np.ndarray, seed: int, stochastic: boo
               on_episode: Callable[[int, EpisodeData, EpisodeStats], None]) -> None:
     """Evaluation: step until env i has finished ``quota[i]`` episodes (given up front, so envs
     whose episodes end early do not bias a mean towards short episodes); ``on_episode`` gets
-    each counted one. Acts with the mean action unless ``stochastic``."""
+    each counted one. Acts with the mean action unless ``stochastic``; sampled actions draw
+    from a generator seeded with ``seed``, so a stochastic evaluation repeats exactly."""
     quota = np.array(quota, np.int64)
     stepper.reset(seed)
+    noise = torch.Generator().manual_seed(seed) if stochastic else None
     while (quota > 0).any():
-        step = stepper.step(deterministic=not stochastic)
+        step = stepper.step(deterministic=not stochastic, generator=noise)
         for i, data, stats in stepper.end_episodes(step, generation=0):
             if quota[i] > 0:
                 quota[i] -= 1

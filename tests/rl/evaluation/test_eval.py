@@ -49,6 +49,20 @@ def test_policy_round_trip_and_episode_quotas(runs):
     assert row["episodes"] == 3 and row["return_mean"] == pytest.approx(np.mean(first.returns))
 
 
+def test_stochastic_evaluation_repeats_with_its_seed(runs):
+    policy = load_policy(runs["mcrpo"])
+    task = TaskSpec("PointGoal", "A", 25.0)
+
+    def returns(seed: int, stochastic: bool = True) -> list[float]:
+        torch.manual_seed(seed + 100)  # the global RNG must not matter
+        return evaluate_task(policy, task, episodes=2, num_envs=2, seed=seed,
+                             stochastic=stochastic, max_episode_steps=50).returns
+
+    assert returns(3) == returns(3)
+    assert returns(3) != returns(4)
+    assert returns(3) != returns(3, stochastic=False)  # sampled, not the mean action
+
+
 def test_changed_encoder_is_refused(runs, tmp_path):
     policy = load_policy(runs["costar"])
     torch.manual_seed(1)
