@@ -159,9 +159,18 @@ _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "env
                 "max_episode_steps")
 
 
+def _same_setting(key: str, saved: Any, now: Any) -> bool:
+    """Equal, or for the store and encoder paths, the same file however it is spelled."""
+    if saved == now:
+        return True
+    if key in ("store", "encoder") and isinstance(saved, str) and isinstance(now, str):
+        return Path(saved).resolve() == Path(now).resolve()
+    return False
+
+
 def _check_resumable(saved: dict[str, Any], cfg: LoopConfig, path: Path) -> None:
     for key in _RESUME_KEYS:
-        if saved.get(key) != getattr(cfg, key):
+        if not _same_setting(key, saved.get(key), getattr(cfg, key)):
             raise RunCheckpointError(f"{path}: saved {key}={saved.get(key)!r}, this run has "
                                      f"{getattr(cfg, key)!r}; resume with the same settings")
 

@@ -117,6 +117,17 @@ def test_refuses_to_overwrite_or_resume_mismatched(tmp_path):
         train(_cfg(tmp_path, algo="mcrpo", steps=EPOCH))
     with pytest.raises(RunCheckpointError, match="algo"):
         train(_cfg(tmp_path, algo="mcup", steps=2 * EPOCH, resume=True))
+    with pytest.raises(RunCheckpointError, match="store"):
+        train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+                   store=str(tmp_path / "other-store")))
+
+
+def test_resume_accepts_the_same_store_spelled_another_way(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train(_cfg(tmp_path, algo="mcrpo", steps=EPOCH, store="store"))  # relative
+    result = train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+                        store=str(tmp_path / "store")))  # absolute: the same directory
+    assert result.epochs == 2
 
 
 def test_costar_needs_an_encoder(tmp_path):
