@@ -169,6 +169,15 @@ def _probe_one(root: Path, env: str, variant: str, seed: int,
             "probe_s": time.perf_counter() - started}
 
 
+def _record(raw: Path, key: str, value: dict[str, Any]) -> dict[str, Any]:
+    """Add one result to the json on disk as it is now (another probe run may have added
+    some since this one started) and return all of them."""
+    rows = json.loads(raw.read_text()) if raw.exists() else {}
+    rows[key] = value
+    raw.write_text(json.dumps(rows, indent=1))
+    return rows
+
+
 def probe(args: argparse.Namespace) -> None:
     root = Path(args.runs)
     raw = root / "conditioning-probe.json"
@@ -181,8 +190,7 @@ def probe(args: argparse.Namespace) -> None:
             for variant in args.variants:
                 key = f"{env}/{variant}/{seed}"
                 if key not in rows:
-                    rows[key] = _probe_one(root, env, variant, seed, args)
-                    raw.write_text(json.dumps(rows, indent=1))
+                    rows = _record(raw, key, _probe_one(root, env, variant, seed, args))
                 print(json.dumps({k: rows[key][k] for k in ("env", "variant", "seed", "accuracy")}
                                  | {"latency": {s: float(np.median(v))
                                                 for s, v in rows[key]["latency"].items()}}),
@@ -191,12 +199,12 @@ def probe(args: argparse.Namespace) -> None:
             train = _store(root, "PointGoal", "train", 0, args.episodes)
             for variant in args.variants:
                 metrics = _metrics(_encoder(root, train, variant, seed, args.steps))
-                rows[f"train/{variant}/{seed}"] = {"variant": variant, "seed": seed, **{
-                    key: metrics.get(key) for key in
-                    ("heldout_accuracy", "heldout_mi_bound", "heldout_log_n",
-                     "heldout_label_accuracy", "heldout_label_mi_bound", "heldout_label_log_n",
-                     "elapsed_s")}}
-                raw.write_text(json.dumps(rows, indent=1))
+                kept = {key: metrics.get(key) for key in
+                        ("heldout_accuracy", "heldout_mi_bound", "heldout_log_n",
+                         "heldout_label_accuracy", "heldout_label_mi_bound",
+                         "heldout_label_log_n", "elapsed_s")}
+                rows = _record(raw, f"train/{variant}/{seed}",
+                               {"variant": variant, "seed": seed, **kept})
     _write_probe(args, rows)
 
 

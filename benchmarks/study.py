@@ -392,8 +392,8 @@ def _split(runs: dict[str, list[Path]]) -> list[str]:
             continue
         wall = sum(float((np.diff(np.concatenate([[0.0], log["env_steps"]]))[keep]
                           / log["charts/steps_per_s"][keep]).sum()) for log, keep in timed)
-        parts = [sum(float(np.nansum(log.get(f"time/{k}", np.zeros(1))[keep]))
-                     for log, keep in timed) for k in SPLIT]
+        parts = [sum(float(np.nansum(log[f"time/{k}"][keep])) for log, keep in timed)
+                 for k in SPLIT]
         wall += parts[-1]  # the epoch's logged rate stops before its checkpoint write
         shares = [*parts, wall - sum(parts)]
         lines.append(f"| {m} | {sum(int(keep.sum()) for _, keep in timed)} | "

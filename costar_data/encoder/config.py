@@ -12,7 +12,7 @@ from typing import Any
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
 TOKENS = ("paper", "invariant")  # token layouts, see tokens.py
-LABELS = ("task", "constraint", "recent")  # contrastive labels, see windows.py
+LABELS = ("task", "constraint", "recent")  # contrastive labels; windows.py uses these
 
 
 def _field(default: Any, help: str, **extra: Any) -> Any:

@@ -31,19 +31,19 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
+from costar_data.encoder.config import LABELS
 from costar_data.encoder.errors import EncoderDataError
 from costar_data.encoder.features import TOKEN_FIELDS, Normaliser, normalise, token_matrix
 from costar_data.encoder.tokens import DEFAULT_TOKENS, TokenLayout
 from costar_data.tasks import TaskSpec
 
 SPLITS = ("train", "heldout")
-LABELS = ("task", "constraint", "recent")
+REQUIRED_FIELDS = (*TOKEN_FIELDS, "episode", "t")
 
 
 def recent_steps(window: int) -> int:
     """Steps at a window's end whose constraint a ``recent`` label is: k / 4 (16 of 64)."""
     return max(1, window // 4)
-REQUIRED_FIELDS = (*TOKEN_FIELDS, "episode", "t")
 
 
 @dataclass(frozen=True)

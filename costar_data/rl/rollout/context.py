@@ -79,7 +79,6 @@ class TracedCalls:
                 trace = self._traces[key] = self._trace(tokens, mask)
             return trace(tokens, mask)
 
-
     def _trace(self, tokens: torch.Tensor, mask: torch.Tensor) -> Callable[..., torch.Tensor]:
         """A trace for this key; the eager call where TorchScript is gone (it is deprecated in
         torch 2.x: still there in the pinned 2.13, where it is what makes ``lag=1`` pay)."""
