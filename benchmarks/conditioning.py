@@ -77,7 +77,7 @@ VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"],
             "ours-1layer": ["--layers", "1"], "ours-recent": ["--labels", "recent"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels)",
                  "paper": "paper (raw tokens, task labels)",
-                 "ours-1layer": "ours, 1 transformer layer (half the online call)",
+                 "ours-1layer": "ours, 1 transformer layer (of 2)",
                  "ours-recent": "ours, labels by the last k/4 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
