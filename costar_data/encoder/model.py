@@ -63,8 +63,15 @@ class _TransformerTrunk(nn.Module):
         tokens = self.body(self.embed(x) + self.position, src_key_padding_mask=~(mask | empty))
         return self.head(_masked_mean(tokens, mask))
 
+    def project(self, x: torch.Tensor) -> torch.Tensor:
+        """Tokens ``[..., F]`` → their embedding without its bias ``[..., width]``: a linear map
+        of each token alone, so a rolling window computes it once per transition, and a zero
+        (padded) token stays zero."""
+        return nn.functional.linear(x, self.embed.weight)
+
     def infer(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """``forward``'s function for inference (no dropout), with the layers' own weights.
+        """``forward``'s function for inference (no dropout), with the layers' own weights, of
+        ``project``ed tokens (the first ``width`` columns of ``x``; any after them are ignored).
 
         The online loop encodes every step, so this skips what ``nn.TransformerEncoder`` adds
         to a small call on CPU: per-call checks, the padding mask's conversion to a float mask
@@ -74,7 +81,7 @@ class _TransformerTrunk(nn.Module):
         batch, k = mask.shape
         keep = mask | ~mask.any(dim=1, keepdim=True)  # as forward: an empty window sees itself
         attend = None if bool(keep.all()) else keep.view(batch, 1, 1, k)
-        h = self.embed(x).add_(self.position)
+        h = x[..., : self.position.shape[1]] + (self.embed.bias + self.position)
         for layer in self.body.layers:
             h = _attention(layer.self_attn, layer.norm1(h), attend).add_(h)
             h = layer.linear2(layer.activation(layer.linear1(layer.norm2(h)))).add_(h)
@@ -236,17 +243,32 @@ class SafeTaskEncoder(nn.Module):
             mask = nn.functional.pad(mask, (k - length, 0))
         return self.encode_prepared(tokens, mask)
 
+    @torch.no_grad()
     def prepare(self, raw: torch.Tensor) -> torch.Tensor:
-        """Raw tokens ``[..., raw_features]`` → the normalised derived tokens ``forward`` reads.
+        """Raw tokens ``[..., raw_features]`` → what ``encode_prepared`` reads of each token
+        (without gradients: it is the inference path's).
 
         Token by token (no token's features depend on another's), so a rolling window can
         prepare each transition once when it arrives: the online loop's ``WindowContext`` does,
-        instead of deriving all k tokens of every window at every step.
+        instead of deriving, normalising and embedding all k tokens of every window at every
+        step. A zero prepared token is a padded one.
         """
-        return normalise(self.layout.derive(raw), self.feature_mean, self.feature_std)
+        return self.project(normalise(self.layout.derive(raw), self.feature_mean,
+                                      self.feature_std))
+
+    def project(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Normalised derived tokens ``[..., F]`` (what ``forward`` reads) → prepared tokens.
+
+        For the transformer, each token's embedding without its bias followed by its safety
+        columns (for the residual block E2): ``width + 2`` columns, however wide the token
+        features are. The MLP ablation mixes the whole flattened window, so it keeps the tokens.
+        """
+        if not isinstance(self.trunk, _TransformerTrunk):
+            return tokens
+        return torch.cat([self.trunk.project(tokens), tokens[..., SAFETY_COLUMNS]], dim=-1)
 
     def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """z of windows of ``prepare``d tokens ``[B, k, F]`` with mask ``[B, k]`` (what ``encode``
+        """z of windows of ``prepare``d tokens ``[B, k, ·]`` with mask ``[B, k]`` (what ``encode``
         ends with), in eval mode and without gradients; the transformer runs ``infer``."""
         trunk = self.trunk.infer if isinstance(self.trunk, _TransformerTrunk) else self.trunk
         training = self.training  # finetuning leaves the model in train mode; z must not drop out

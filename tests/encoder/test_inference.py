@@ -40,7 +40,7 @@ def test_encode_prepared_equals_the_module_forward(residual: bool, kind: str,
     model = _model(residual=residual).train()  # finetuning leaves it in train mode
     x = torch.randn(8, K, model.features) * 2
     mask = _mask(kind)
-    z = model.encode_prepared(x, mask)
+    z = model.encode_prepared(model.project(x), mask)
     assert model.training
     previous = torch.backends.mha.get_fastpath_enabled()
     torch.backends.mha.set_fastpath_enabled(fastpath)
@@ -58,7 +58,7 @@ def test_mlp_ablation_encodes_with_its_forward(residual: bool) -> None:
     model = _model("mlp", residual).eval()
     x, mask = torch.randn(8, K, model.features), _mask("with-empty")
     with torch.no_grad():
-        torch.testing.assert_close(model.encode_prepared(x, mask), model(x, mask))
+        torch.testing.assert_close(model.encode_prepared(model.project(x), mask), model(x, mask))
     assert not model.training
 
 

@@ -3,9 +3,9 @@
 ``WindowContext`` (COSTAR) keeps, for each env of a vector env, a rolling window of its current
 episode's last k transitions (s, a, r, s', c, τ), left-padded and masked at the episode start
 exactly as the encoder's ``encode`` pads short windows, and cleared when the episode ends. Each
-transition is handed to the encoder raw once, when it arrives (``encoder.prepare`` derives and
-normalises its token features), and the window keeps the prepared tokens, so a step prepares N
-tokens instead of N·k; all envs' windows then go through the encoder in one batched call
+transition is handed to the encoder raw once, when it arrives (``encoder.prepare`` derives,
+normalises and embeds its token features), and the window keeps the prepared tokens, so a step
+prepares N tokens instead of N·k; all envs' windows then go through the encoder in one batched call
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone.
 
@@ -63,7 +63,8 @@ class Encoder(Protocol):
 
 class TracedCalls:
     """``module.encode_prepared`` as TorchScript traces, one per (batch size, whether every
-    window is full): the inference path branches on the mask, which a trace fixes. The traces
+    window is full or empty): the inference path branches on that (attention needs a key mask
+    only for a partly padded window), and a trace fixes the branch. The traces
     share the module's parameters, so in-place weight updates (finetuning, a broadcast
     ``load_state_dict``) reach them."""
 
@@ -72,7 +73,7 @@ class TracedCalls:
         self._traces: dict[tuple[int, bool], Callable[..., torch.Tensor]] = {}
 
     def __call__(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        key = (int(tokens.shape[0]), bool(mask.all()))
+        key = (int(tokens.shape[0]), bool((mask.all(dim=1) | ~mask.any(dim=1)).all()))
         trace = self._traces.get(key)
         with torch.no_grad():
             if trace is None:
@@ -162,7 +163,8 @@ class WindowContext:
         self.dim = int(encoder.config.z_dim)
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
         width = encoder.prepare(torch.zeros(1, token_dim(self.obs_dim, self.act_dim))).shape[-1]
-        # prepared tokens (derived and normalised by the encoder, one transition at a time)
+        # prepared tokens (derived, normalised and embedded by the encoder, one transition at
+        # a time; zero where padded)
         self.tokens = np.zeros((num_envs, self.k, width), np.float32)
         self.mask = np.zeros((num_envs, self.k), bool)
         self.calls = 0  # encoder calls so far (one per step, plus one per refresh)

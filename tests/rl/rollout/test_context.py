@@ -141,8 +141,9 @@ def test_refresh_re_encodes_after_weight_change(real_encoder):
 @pytest.mark.parametrize("env", ["PointGoal", "SwimmerVelocity"])
 def test_online_context_has_the_encoder_prepare_each_transition_once(env):
     # WindowContext hands each raw transition to the encoder once (prepare: the invariant
-    # features, normalised) and keeps the prepared tokens; the online z still equals the
-    # encoder's z of the explicit raw window, and the features are the encoder's derived ones.
+    # features, normalised and embedded) and keeps the prepared tokens; the online z still
+    # equals the encoder's z of the explicit raw window. A prepared token is the embedding
+    # (width) and the safety columns, however wide the derived features are.
     obs_dim, act_dim = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}[env]
     cfg = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
                         residual_hidden=8)
@@ -150,7 +151,7 @@ def test_online_context_has_the_encoder_prepare_each_transition_once(env):
     encoder = SafeTaskEncoder(cfg, obs_dim, act_dim, env=env).eval()
     ctx = WindowContext(2, encoder)
     ctx.begin(np.full(2, 25.0))
-    assert ctx.tokens.shape[-1] == encoder.features != token_dim(obs_dim, act_dim)
+    assert ctx.tokens.shape[-1] == cfg.width + 2 < encoder.features
     rng = np.random.default_rng(4)
     steps = []
     for _ in range(10):
@@ -230,7 +231,8 @@ def test_traced_calls_give_encode_prepared_and_follow_weight_updates():
     padded = full.clone()
     padded[1, :5] = False
     padded[2] = False  # an all-padding window
-    for mask in (full, padded, full, padded):
+    empty = torch.zeros_like(full)  # traced first: it needs no key mask, a padded window does
+    for mask in (empty, full, padded, full, padded):
         torch.testing.assert_close(calls(tokens, mask), encoder.encode_prepared(tokens, mask),
                                    rtol=1e-5, atol=1e-6)
     with torch.no_grad():
