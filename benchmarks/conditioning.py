@@ -12,8 +12,9 @@
    encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
    PointGoal also ``--suite train`` at seed 0.
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
-   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels; the defaults) and ``paper``
-   (``--tokens paper --labels task``, the paper's token and labels).
+   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer; the defaults),
+   ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and the named
+   variants ``ours-2layer`` and ``ours-recent`` (``VARIANTS``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -73,12 +74,15 @@ from costar_data.store import Store
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
 COST = RESULTS.with_name("conditioning-cost.md")
-VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task"],
-            "ours-1layer": ["--layers", "1"], "ours-recent": ["--labels", "recent"]}
-VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels)",
-                 "paper": "paper (raw tokens, task labels)",
-                 "ours-1layer": "ours, 1 transformer layer (of 2)",
-                 "ours-recent": "ours, labels by the last k/4 steps"}
+# Pretraining flags per variant. The paper and recent-label variants were measured with the
+# 2-layer encoder (the default until 2026-12-16) and keep it, so their rows stay what was run.
+VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2"],
+            "ours-2layer": ["--layers", "2"],
+            "ours-recent": ["--labels", "recent", "--layers", "2"]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels, 1 layer)",
+                 "paper": "paper (raw tokens, task labels; 2 layers)",
+                 "ours-2layer": "ours, 2 transformer layers",
+                 "ours-recent": "ours, 2 layers, labels by the last k/4 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

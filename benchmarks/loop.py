@@ -6,7 +6,7 @@
 For PointGoal and SwimmerVelocity, in the same run, each variant trains one or more full epochs
 through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, logs, checkpoint):
 
-- ``costar``: CRPO on (s, z), frozen encoder (default ``EncoderConfig``: k = 64, 2 layers,
+- ``costar``: CRPO on (s, z), frozen encoder (default ``EncoderConfig``: k = 64, 1 layer,
   width 64; randomly initialised, which costs the same as a trained one), sync vector env, the
   default ``--z-lag 1``: each step's batched encoder call runs on a second thread while the envs
   step, and the policy acts on z of each env's last 64 transitions up to the previous one;
@@ -14,16 +14,20 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   critical path;
 - ``costar-k32``: the default with a k = 32 encoder (half the tokens per window), to show what
   the window length costs (a variant, not the default);
-- ``costar-1layer``: the default with a 1-layer transformer (same k = 64 and width): what the
-  encoder's depth costs; its probe accuracy and switch latency are in conditioning.md;
+- ``costar-2layer``: the default with 2 transformer layers (same k = 64 and width; the default
+  until 2026-12-16): what the encoder's depth costs; its probe accuracy and switch latency
+  are in conditioning.md;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
 Every run is a fresh subprocess (its own peak RSS, children included for async), variants take
 turns within each repeat so load from other processes hits them alike, and the table reports
 medians of the repeats with min–max. env-steps/s counts every second of ``train`` (setup,
-rollout, update, checkpoint). The split buckets are the loop's own timers; ``other`` is the rest
-of the wall time (env and encoder setup, logs, checkpoint). One batched encoder call alone
+rollout, update, checkpoint) at the default cadence of the evaluation curve: a run of one epoch
+evaluates once after it, a long run once every ``--eval-every`` 5 epochs, so the rate is
+env steps / (wall − eval + eval / 5), the long run's mean per epoch. The split buckets are the
+loop's own timers, eval at that cadence; ``other`` is the rest of the wall time (env and
+encoder setup, logs, checkpoint). One batched encoder call alone
 (module forward vs the inference path) is timed by ``benchmarks/encoder_call.py``.
 """
 
@@ -42,19 +46,21 @@ import tempfile
 import time
 from pathlib import Path
 
+from _runs import hand_written
+
 RESULTS = Path(__file__).parent / "results" / "loop.md"
 ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
 VARIANTS = {
     "costar": {"algo": "costar", "vector": "sync"},
     "costar-lag0": {"algo": "costar", "vector": "sync", "z_lag": 0},
     "costar-k32": {"algo": "costar", "vector": "sync"},
-    "costar-1layer": {"algo": "costar", "vector": "sync"},
+    "costar-2layer": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
-ENCODERS = {"costar-k32": {"window": 32}, "costar-1layer": {"layers": 1}}
-BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "other")
+ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2}}
+BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
 
@@ -83,6 +89,8 @@ def _worker(spec: dict) -> dict:
     timings.pop("rollout")  # the learner's wait for the rollout: the buckets above, summed
     timings.pop("checkpoint", None)  # small; "other" has always held it
     timings["other"] = wall - sum(timings.values())
+    wall -= timings["eval"] * (1 - 1 / cfg.eval_every)  # a curve point per eval_every epochs
+    timings["eval"] /= cfg.eval_every
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {"wall": wall, "env_steps": result.env_steps, "timings": timings,
@@ -121,8 +129,11 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
         "`VectorEnv.step`; encoder = window update + the step's wait for its batched encoder "
         "call (with --z-lag 1 only what the env step did not overlap); policy "
         "= actor sampling; buffers = rollout/episode buffers; store = `write_episode` and "
-        "window resets at episode ends; update = GAE + CRPO/CUP step + critics; other = the "
-        "rest (env/encoder setup, logs, checkpoint). "
+        "window resets at episode ends; update = GAE + CRPO/CUP step + critics; eval = the "
+        "evaluation curve (deterministic policy on 4 fixed test tasks); other = the rest "
+        "(env/encoder setup, logs, checkpoint). A run of one epoch evaluates once, a long run "
+        "once per `--eval-every` 5 epochs: wall time and eval are counted at that cadence "
+        "(wall − eval + eval / 5, the long run's mean epoch). "
         f"Target: ≥ {TARGET:,} env-steps/s on PointGoal (issue #5); peer: OmniSafe 0.5 CRPO "
         "~226 env-steps/s on Safety-Gymnasium PointGoal1 (DESIGN.md, measured earlier, not in "
         "this run).", "",
@@ -145,7 +156,7 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     lines.append("")
     for env in ENVS:
         base = statistics.median(r["env_steps"] / r["wall"] for r in results[env]["mcrpo"])
-        for variant in ("costar", "costar-1layer"):
+        for variant in ("costar", "costar-2layer"):
             if variant not in results[env]:
                 continue
             sps = statistics.median(r["env_steps"] / r["wall"] for r in results[env][variant])
@@ -191,7 +202,7 @@ def main() -> None:
                           f"env-steps/s", flush=True)
     report = _report(args, results, (load_before, os.getloadavg()[0]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
+    args.out.write_text(report + hand_written(args.out))  # the notes written by hand stay
     print(report)
 
 

@@ -62,44 +62,57 @@ class Encoder(Protocol):
 
 
 class TracedCalls:
-    """``module.encode_prepared`` as TorchScript traces, one per (batch size, whether every
-    window is full or empty): the inference path branches on that (attention needs a key mask
-    only for a partly padded window), and a trace fixes the branch. The traces
-    share the module's parameters, so in-place weight updates (finetuning, a broadcast
-    ``load_state_dict``) reach them."""
+    """``module.encode_prepared`` and ``module.prepare`` as TorchScript traces.
+
+    ``encode_prepared`` gets one trace per (batch size, whether every window is full or empty):
+    the inference path branches on that (attention needs a key mask only for a partly padded
+    window), and a trace fixes the branch. ``prepare`` (one per batch size) derives the token
+    features with ~100 small ops, about 1 ms a step on PointGoal eagerly and a third less
+    traced. The traces share the module's parameters and buffers, so in-place weight updates
+    (finetuning, a broadcast ``load_state_dict``) reach them."""
 
     def __init__(self, module: nn.Module) -> None:
         self.module = module
-        self._traces: dict[tuple[int, bool], Callable[..., torch.Tensor]] = {}
+        self._traces: dict[tuple[object, ...], Callable[..., torch.Tensor]] = {}
 
     def __call__(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        key = (int(tokens.shape[0]), bool((mask.all(dim=1) | ~mask.any(dim=1)).all()))
+        full_or_empty = bool((mask.all(dim=1) | ~mask.any(dim=1)).all())
+        return self._run(("encode_prepared", int(tokens.shape[0]), full_or_empty),
+                         tokens, mask)
+
+    def prepare(self, raw: torch.Tensor) -> torch.Tensor:
+        return self._run(("prepare", int(raw.shape[0])), raw)
+
+    def _run(self, key: tuple[object, ...], *args: torch.Tensor) -> torch.Tensor:
         trace = self._traces.get(key)
         with torch.no_grad():
             if trace is None:
-                trace = self._traces[key] = self._trace(tokens, mask)
-            return trace(tokens, mask)
+                trace = self._traces[key] = self._trace(str(key[0]), args)
+            return trace(*args)
 
-    def _trace(self, tokens: torch.Tensor, mask: torch.Tensor) -> Callable[..., torch.Tensor]:
-        """A trace for this key; the eager call where TorchScript is gone (it is deprecated in
-        torch 2.x: still there in the pinned 2.13, where it is what makes ``lag=1`` pay)."""
+    def _trace(self, method: str, args: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
+        """A trace of ``module.<method>`` for these inputs; the eager method where TorchScript
+        is gone (it is deprecated in torch 2.x: still there in the pinned 2.13, where it is
+        what makes ``lag=1`` pay)."""
         try:
-            with warnings.catch_warnings():  # the mask branch is fixed per key, see above
+            with warnings.catch_warnings():  # branches are fixed per key, see above
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 warnings.simplefilter("ignore", DeprecationWarning)
-                return torch.jit.trace(_EncodePrepared(self.module), (tokens, mask),
-                                       check_trace=False)
+                return torch.jit.trace(_Method(self.module, method), args, check_trace=False)
         except (AttributeError, NotImplementedError):
-            return self.module.encode_prepared
+            return getattr(self.module, method)
 
 
-class _EncodePrepared(nn.Module):
-    def __init__(self, encoder: nn.Module) -> None:
+class _Method(nn.Module):
+    """One method of a module as a module's forward, for ``torch.jit.trace``."""
+
+    def __init__(self, module: nn.Module, method: str) -> None:
         super().__init__()
-        self.encoder = encoder
+        self.module = module
+        self.method = method
 
-    def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.encoder.encode_prepared(tokens, mask)
+    def forward(self, *args: torch.Tensor) -> torch.Tensor:
+        return getattr(self.module, self.method)(*args)
 
 
 def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0
@@ -157,8 +170,11 @@ class WindowContext:
         if lag not in (0, 1):
             raise ValueError(f"lag {lag}: expected 0 (latest window) or 1 (one transition older)")
         self.encoder = encoder
+        traced = TracedCalls(encoder) if isinstance(encoder, nn.Module) else None
         self._call: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = (
-            TracedCalls(encoder) if isinstance(encoder, nn.Module) else encoder.encode_prepared)
+            traced or encoder.encode_prepared)
+        self._prepare: Callable[[torch.Tensor], torch.Tensor] = (
+            traced.prepare if traced else encoder.prepare)
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
@@ -219,7 +235,7 @@ class WindowContext:
                            self.obs_dim, self.act_dim, source="online context")
         self.tokens[:, :-1] = self.tokens[:, 1:]
         self.mask[:, :-1] = self.mask[:, 1:]
-        self.tokens[:, -1] = self.encoder.prepare(row).numpy()
+        self.tokens[:, -1] = self._prepare(row).numpy()
         self.mask[:, -1] = True
         if self._thread is None:
             self._z = self._encode()
