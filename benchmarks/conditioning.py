@@ -363,7 +363,7 @@ def cost(args: argparse.Namespace) -> None:
     lines += ["", f"{args.repeats} repeats of {args.chunk} steps (pretraining) / "
               f"{args.chunk * 5} steps (online) per variant, alternating; medians. "
               "Pretraining is slower when the ratio is below 1, the online call when above 1."]
-    COST.write_text("\n".join(lines) + "\n")
+    COST.write_text("\n".join(lines) + "\n" + hand_written(COST))
     print(f"wrote {COST}")
 
 
