@@ -3,15 +3,17 @@
     python benchmarks/encoder_call.py            # writes benchmarks/results/encoder-call.md
     python benchmarks/encoder_call.py --quick    # 3 repeats of 5 calls, same table (smoke check)
 
-For PointGoal and SwimmerVelocity token layouts (default ``EncoderConfig``: k = 64, 2 layers,
-width 64, invariant tokens; randomly initialised, which costs the same as a trained model), one
-call encodes 16 windows of prepared tokens, as ``WindowContext`` does at every step. Variants:
+For PointGoal and SwimmerVelocity token layouts (default ``EncoderConfig``: k = 64, 1 layer
+since 2026-12-16, width 64, invariant tokens; randomly initialised, which costs the same as a
+trained model), one call encodes 16 windows of prepared tokens, as ``WindowContext`` does at
+every step. Variants:
 
 - ``off``: ``model(tokens, mask)`` in eval mode under ``no_grad``, MHA fast path off (what
   ``encode_prepared`` ran before, and ``WindowContext``'s default);
 - ``on``: the same with PyTorch's fused MHA fast path on;
-- ``lean``: ``model.encode_prepared(tokens, mask)`` (``_TransformerTrunk.infer``; the mode
-  switches are included).
+- ``lean``: ``model.encode_prepared(model.project(tokens), mask)`` (``_TransformerTrunk.infer``;
+  the mode switches are included; the projection is not, since the window keeps each
+  transition projected from when it arrived).
 
 Masks: ``full`` (every window has k real transitions: the loop's steady state) and ``padded``
 (4 of the 16 windows start an episode: 1, 8 and 40 real steps, and one with none). Within each
@@ -35,6 +37,7 @@ from pathlib import Path
 import torch
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder
+from costar_data.encoder.features import normalise
 
 RESULTS = Path(__file__).parent / "results" / "encoder-call.md"
 ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
@@ -51,15 +54,20 @@ def _mask(kind: str, k: int) -> torch.Tensor:
     return mask
 
 
-def _variants(model: SafeTaskEncoder) -> dict[str, Callable[..., torch.Tensor]]:
-    def module(fastpath: bool) -> Callable[..., torch.Tensor]:
-        def call(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def _variants(model: SafeTaskEncoder, tokens: torch.Tensor
+              ) -> dict[str, Callable[[torch.Tensor], torch.Tensor]]:
+    """Each variant's call on ``tokens`` (normalised derived tokens) for a mask. The lean path
+    reads them projected, as the online window keeps them (projected once per transition)."""
+    def module(fastpath: bool) -> Callable[[torch.Tensor], torch.Tensor]:
+        def call(mask: torch.Tensor) -> torch.Tensor:
             torch.backends.mha.set_fastpath_enabled(fastpath)
             with torch.no_grad():
                 return model(tokens, mask)
         return call
 
-    return {"off": module(False), "on": module(True), "lean": model.encode_prepared}
+    prepared = model.project(tokens)
+    return {"off": module(False), "on": module(True),
+            "lean": lambda mask: model.encode_prepared(prepared, mask)}
 
 
 def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
@@ -69,16 +77,17 @@ def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
     torch.manual_seed(0)
     model = SafeTaskEncoder(EncoderConfig(), obs_dim, act_dim).eval()
     k = model.config.window
-    tokens = model.prepare(torch.randn(ENVS_PER_CALL, k, model.raw_features))
+    raw = torch.randn(ENVS_PER_CALL, k, model.raw_features)
+    tokens = normalise(model.layout.derive(raw), model.feature_mean, model.feature_std)
     mask = _mask(kind, k)
-    variants = _variants(model)
-    z = {name: f(tokens, mask) for name, f in variants.items()}  # also warms up
+    variants = _variants(model, tokens)
+    z = {name: f(mask) for name, f in variants.items()}  # also warms up
     times: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(repeats):
         for name, f in variants.items():
             start = time.perf_counter()
             for _ in range(calls):
-                f(tokens, mask)
+                f(mask)
             times[name].append((time.perf_counter() - start) / calls / ENVS_PER_CALL * 1e6)
     torch.backends.mha.set_fastpath_enabled(True)  # PyTorch's default
     return {"times": times,
