@@ -17,6 +17,8 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
 - ``costar-2layer``: the default with 2 transformer layers (same k = 64 and width; the default
   until 2026-12-16): what the encoder's depth costs; its probe accuracy and switch latency
   are in conditioning.md;
+- ``costar-paper``: the default with the paper's raw tokens (``tokens="paper"``): what the
+  invariant token features cost the online loop (issue 10's budget: at most 10 % per step);
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -55,11 +57,13 @@ VARIANTS = {
     "costar-lag0": {"algo": "costar", "vector": "sync", "z_lag": 0},
     "costar-k32": {"algo": "costar", "vector": "sync"},
     "costar-2layer": {"algo": "costar", "vector": "sync"},
+    "costar-paper": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
-ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2}}
+ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
+            "costar-paper": {"tokens": "paper"}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -162,6 +166,14 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
             sps = statistics.median(r["env_steps"] / r["wall"] for r in results[env][variant])
             lines.append(f"- {env}: {variant} at {sps / base:.2f}x MCRPO's env-steps/s (target "
                          f"≥ 0.8x: {'met' if sps >= 0.8 * base else 'NOT met'}).")
+    for env in ENVS:
+        if {"costar", "costar-paper"} <= set(results[env]):
+            rate = {v: statistics.median(r["env_steps"] / r["wall"] for r in results[env][v])
+                    for v in ("costar", "costar-paper")}
+            slower = 1 - rate["costar"] / rate["costar-paper"]
+            lines.append(f"- {env}: the invariant token features cost {slower:+.1%} of the "
+                         f"loop's env-steps/s against the paper's tokens (negative: faster; "
+                         f"budget 10 %: {'met' if slower <= 0.1 else 'NOT met'}).")
     lines += ["", "`--z-lag 1` gains only where a second core is free while the envs step: "
               "compare the load averages above (a 1-min load of 2 or more on these 2 cores "
               "means the other core was busy)."]
