@@ -43,8 +43,10 @@ class EncoderConfig:
     )
     width: int = _field(64, "token embedding and transformer model width")
     heads: int = _field(4, "attention heads per transformer layer (must divide width)")
-    layers: int = _field(1, "transformer encoder layers (2 read the constraint no better and "
-                            "slow the online loop: conditioning.md, loop.md)")
+    layers: int = _field(1, "transformer encoder layers (2: the same probe accuracy and "
+                            "switch latency, a higher train-suite task accuracy, and an "
+                            "online loop ~15 %% slower: benchmarks/results/conditioning.md, "
+                            "loop.md)")
     ff_width: int = _field(128, "hidden width of each transformer layer's feed-forward block")
     mlp_hidden: int = _field(256, "hidden width of the 'mlp' architecture's two hidden layers")
     residual_hidden: int = _field(64, "hidden width of the safe residual block E2")
