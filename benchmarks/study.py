@@ -46,7 +46,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
-from _runs import CHECKPOINT, children_cpu, finished, pretrained_encoder, progress, run_cli
+from _runs import (
+    CHECKPOINT,
+    children_cpu,
+    finished,
+    hand_written,
+    pretrained_encoder,
+    progress,
+    run_cli,
+)
 
 from costar_data.store import Store
 
@@ -463,7 +471,7 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             f"episode seeds, so not the same initial states). Runs and evaluations: "
             f"`{args.out}`; tables and plots: `{args.results / 'study'}`.", ""]
     path = args.results / "study.md"
-    path.write_text("\n".join(head + sections) + "\n")
+    path.write_text("\n".join(head + sections) + "\n" + hand_written(path))
     return path
 
 
