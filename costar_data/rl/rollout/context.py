@@ -67,9 +67,9 @@ class TracedCalls:
     ``encode_prepared`` gets one trace per (batch size, whether every window is full or empty):
     the inference path branches on that (attention needs a key mask only for a partly padded
     window), and a trace fixes the branch. ``prepare`` (one per batch size) derives the token
-    features with ~100 small ops, about 1 ms a step on PointGoal eagerly and a third less
-    traced. The traces share the module's parameters and buffers, so in-place weight updates
-    (finetuning, a broadcast ``load_state_dict``) reach them."""
+    features with dozens of small ops, which a trace runs with less overhead per op. The
+    traces share the module's parameters and buffers, so in-place weight updates (finetuning,
+    a broadcast ``load_state_dict``) reach them."""
 
     def __init__(self, module: nn.Module) -> None:
         self.module = module
