@@ -4,7 +4,8 @@
     python benchmarks/tau_behaviour.py --env PointGoal --steps 200000 --seeds 0
     python benchmarks/conditioning.py behaviour ...          # the same, as part of conditioning
 
-For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder), each
+For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder;
+``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``), each
 constraint rule (``task``: per-task decisions, the default; ``pooled``: the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
@@ -44,6 +45,8 @@ from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
 
 RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
+           "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
 TARGET_RHO = 0.8
 
 
@@ -77,7 +80,9 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
     run = root / f"{algo}-{rule}-s{seed}"
     if finished(run, args.steps):
         return run
-    cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, algo=algo, env=args.env,
+    loop_algo, tau_input = METHODS[algo]
+    cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, algo=loop_algo,
+                     tau_input=tau_input, env=args.env,
                      suite="train", steps=args.steps, seed=seed, out=str(run),
                      resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
                      rl=RLConfig(constraint=rule))
@@ -130,7 +135,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
-    colours = {"mcrpo": "tab:blue", "costar": "tab:red"}
+    colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange"}
     for ax, mode in zip(axes, MODES, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
@@ -201,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per training run")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     p.add_argument("--algos", nargs="+", default=["mcrpo", "costar"],
-                   choices=["mcrpo", "costar"], help="methods")
+                   choices=list(METHODS), help="methods")
     p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=["task", "pooled"],
                    help="constraint rules (RLConfig.constraint)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per τ")
@@ -221,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     root = args.out / args.env
     root.mkdir(parents=True, exist_ok=True)
-    encoder = _encoder(args, root) if "costar" in args.algos and not args.report_only else None
+    uses_encoder = any(METHODS[a][0] == "costar" for a in args.algos)
+    encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
     summaries = {}
     distance = RLConfig().distance
     for seed in args.seeds:
@@ -231,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
                 if args.report_only and not finished(run, args.steps):
                     print(f"skipped {run}: not finished (run without --report-only to train)")
                     continue
-                run = _train(args, root, algo, rule, seed, encoder if algo == "costar" else None)
+                run = _train(args, root, algo, rule, seed,
+                             encoder if METHODS[algo][0] == "costar" else None)
                 for mode in MODES:
                     summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
                                                                    distance)

@@ -34,7 +34,7 @@ from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext, make_context
+from costar_data.rl.rollout.context import Context, make_context
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
 from costar_data.rl.rollout.runner import TIMING_BUCKETS
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
@@ -97,6 +97,9 @@ class LoopConfig:
                            "envs step, so the policy acts on z of its last k transitions up to "
                            "the previous one; 0 waits for z of the latest window each step (the "
                            "encoder on the critical path)")
+    tau_input: bool = option(False, "COSTAR: actor and critics get τ itself beside z (context "
+                                    "[z, τ]); z orders τ only inside its encoder store's τ "
+                                    "range (benchmarks/results/tau-extrapolation.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -113,6 +116,9 @@ class LoopConfig:
         for name in ("steps", "envs", "threads", "workers", "eval_tasks", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} {getattr(self, name)}: expected an integer >= 1")
+        if self.tau_input and self.algo != "costar":
+            raise ValueError(f"tau_input: only --algo costar has a z to put τ beside "
+                             f"(--algo {self.algo} acts on τ alone)")
         if self.z_lag not in (0, 1):
             raise ValueError(f"z_lag {self.z_lag}: expected 0 (latest window) or 1 (one "
                              "transition older, encoded while the envs step)")
@@ -204,7 +210,7 @@ def train(cfg: LoopConfig) -> RunResult:
         else:
             finetuner = EncoderFinetuner(encoder, store, cfg.finetune_steps, cfg.finetune_lr,
                                          cfg.finetune_groups, cfg.seed)
-    context = make_context(cfg.envs, encoder, cfg.z_lag)
+    context = make_context(cfg.envs, encoder, cfg.z_lag, cfg.tau_input)
 
     # --- policy and algorithm --------------------------------------------------------------------
     per_env = math.ceil(cfg.rl.steps_per_epoch / cfg.envs)
@@ -283,7 +289,7 @@ def train(cfg: LoopConfig) -> RunResult:
                 t0 = time.perf_counter()
                 curve = evaluate_curve_point(ac, encoder, test_tasks, cfg.eval_episodes,
                                              cfg.seed + generation, cfg.max_episode_steps,
-                                             cfg.z_lag)
+                                             cfg.z_lag, cfg.tau_input)
                 spent["eval"] = time.perf_counter() - t0
 
             # --- logs and checkpoint -------------------------------------------------------------
@@ -322,19 +328,20 @@ def train(cfg: LoopConfig) -> RunResult:
 
 
 def _rollouts(cfg: LoopConfig, spec: WorkerSpec, ac: ActorCritic,
-              context: WindowContext | ThresholdContext, encoder: Any | None) -> Rollouts:
+              context: Context, encoder: Any | None) -> Rollouts:
     """The rollout workers of ``cfg.backend``, starting at ``spec``'s epoch."""
     if cfg.backend == "local":
         return LocalRollouts(spec, ac, context)
     # Actors on other nodes resolve the store path there: make it absolute here.
     spec = replace(spec, store=str(Path(cfg.store).resolve()))
     return RayRollouts(worker_specs(spec, split_envs(cfg.envs, cfg.workers)), ac, encoder,
-                       cfg.rl, cfg.threads, cfg.address, cfg.z_lag)
+                       cfg.rl, cfg.threads, cfg.address, cfg.z_lag, cfg.tau_input)
 
 
 def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     """Inverse of ``LoopConfig.to_dict`` (reads a checkpoint's config)."""
     data = dict(data)
     data.setdefault("z_lag", 0)  # runs from before z_lag acted on z of the latest window
+    data.setdefault("tau_input", False)  # runs from before the [z, τ] context
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

@@ -20,7 +20,7 @@ from costar_data.encoder import SafeTaskEncoder
 from costar_data.encoder import load as load_encoder
 from costar_data.rl.loop import LoopConfig, config_from_dict
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext, make_context
+from costar_data.rl.rollout.context import Context, make_context
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, RunCheckpointError, load_checkpoint
 
 
@@ -43,9 +43,9 @@ class TrainedPolicy:
             return "costar-finetune"
         return self.config.algo
 
-    def context(self, num_envs: int) -> WindowContext | ThresholdContext:
+    def context(self, num_envs: int) -> Context:
         """A fresh context of the kind the policy was trained with."""
-        return make_context(num_envs, self.encoder, self.config.z_lag)
+        return make_context(num_envs, self.encoder, self.config.z_lag, self.config.tau_input)
 
 
 def load_policy(path: str | Path) -> TrainedPolicy:

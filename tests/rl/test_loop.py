@@ -17,6 +17,7 @@ from costar_data.rl.cli import main as finetune_main
 from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.policy import load_policy
 from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.store import Store
 from costar_data.store.verify import verify_store
@@ -91,6 +92,17 @@ def test_baselines_run_on_threshold_context(tmp_path, algo, column):
     episodes = Store(tmp_path / "store").episodes()
     assert episodes.num_rows == 4
     assert set(episodes.column("encoder_hash").to_pylist()) <= {None, ""}
+
+
+def test_costar_with_tau_input_acts_on_z_and_tau(tmp_path, encoder_path):
+    result = train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path), tau_input=True,
+                        steps=EPOCH))
+    z_dim = load(encoder_path).config.z_dim
+    assert load_checkpoint(result.checkpoint)["dims"]["context"] == z_dim + 1
+    trained = load_policy(tmp_path / "run")  # evaluation rebuilds the same context
+    assert trained.config.tau_input and trained.context(2).dim == z_dim + 1
+    with pytest.raises(ValueError, match="tau_input"):
+        _cfg(tmp_path, algo="mcrpo", tau_input=True)
 
 
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):

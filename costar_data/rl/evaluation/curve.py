@@ -34,13 +34,13 @@ def curve_tasks(env: str, count: int) -> list[TaskSpec]:
 @torch.no_grad()
 def evaluate_curve_point(ac: ActorCritic, encoder: object | None, tasks: list[TaskSpec],
                          episodes: int, seed: int,
-                         max_episode_steps: int | None = None, z_lag: int = 0
-                         ) -> dict[str, float]:
+                         max_episode_steps: int | None = None, z_lag: int = 0,
+                         tau_input: bool = False) -> dict[str, float]:
     """Means over ``episodes`` deterministic episodes of each task (the normaliser is read,
-    not updated), with z as the run computes it (``z_lag``)."""
+    not updated), with the context as the run computes it (``z_lag``, ``tau_input``)."""
     pinned = [task for task in tasks for _ in range(episodes)]
     envs = make_pinned_vector_env(pinned, seed, max_episode_steps)
-    context = make_context(len(pinned), encoder, z_lag)  # type: ignore[arg-type]
+    context = make_context(len(pinned), encoder, z_lag, tau_input)  # type: ignore[arg-type]
     stepper = EnvStepper(envs, ac, context, max_episode_steps or EPISODE_STEPS, "eval-curve")
     finished: list[EpisodeStats] = []
     try:

@@ -17,7 +17,7 @@ from dataclasses import replace
 from typing import Protocol
 
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import Context
 from costar_data.rl.rollout.worker import EpochRollouts, RolloutWorker, WorkerEpoch, WorkerSpec
 
 BACKENDS = ("local", "ray")
@@ -55,7 +55,7 @@ class LocalRollouts:
     """Every env in the learner's process, acting with the learner's own policy and encoder."""
 
     def __init__(self, spec: WorkerSpec, ac: ActorCritic,
-                 context: WindowContext | ThresholdContext) -> None:
+                 context: Context) -> None:
         self.context = context
         self.worker = RolloutWorker(spec, ac, context)
 

@@ -115,12 +115,14 @@ class _Method(nn.Module):
         return getattr(self.module, self.method)(*args)
 
 
-def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0
-                 ) -> WindowContext | ThresholdContext:
-    """z of each env's window (COSTAR, ``encoder`` given) or its τ (MCRPO/MCUP)."""
+def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0,
+                 tau_input: bool = False) -> Context:
+    """z of each env's window (COSTAR, ``encoder`` given; with ``tau_input``, [z, τ]) or its
+    τ (MCRPO/MCUP)."""
     if encoder is None:
         return ThresholdContext(num_envs)
-    return WindowContext(num_envs, encoder, lag=lag)
+    window = WindowContext(num_envs, encoder, lag=lag)
+    return ZTauContext(window, ThresholdContext(num_envs)) if tau_input else window
 
 
 class ThresholdContext:
@@ -270,3 +272,40 @@ class WindowContext:
         self._z = self._encode()
         empty = torch.from_numpy(~self.mask.any(axis=1))
         self._z[empty] = self._empty_z
+
+
+class ZTauContext:
+    """Context = [z, τ]: COSTAR's z with the task's τ itself beside it (``--tau-input``).
+
+    z reads τ from the window's tokens through a contrastively trained encoder, which orders τ
+    inside the τ range of its store but not beyond it (benchmarks/results/tau-extrapolation.md);
+    τ in the clear lets the policy extrapolate to new thresholds as the baselines' does.
+    """
+
+    def __init__(self, window: WindowContext, threshold: ThresholdContext) -> None:
+        self.window, self.threshold = window, threshold
+        self.dim = window.dim + threshold.dim
+
+    def begin(self, thresholds: np.ndarray) -> None:
+        self.window.begin(thresholds)
+        self.threshold.begin(thresholds)
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        self.window.observe(obs, action, reward, next_obs, cost, threshold)
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
+        self.window.end_episodes(done, thresholds)
+        self.threshold.end_episodes(done, thresholds)
+
+    def value(self) -> torch.Tensor:
+        return torch.cat([self.window.value(), self.threshold.value()], dim=-1)
+
+    def refresh(self) -> None:
+        self.window.refresh()
+
+    def settle(self) -> None:
+        self.window.settle()
+
+
+Context = WindowContext | ThresholdContext | ZTauContext

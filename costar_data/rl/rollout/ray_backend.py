@@ -44,11 +44,11 @@ class _RolloutActor:
     """The Ray actor around one :class:`RolloutWorker` (its own policy and encoder copies)."""
 
     def __init__(self, spec: WorkerSpec, dims: dict[str, int], rl: RLConfig,
-                 encoder: Encoder | None, threads: int, z_lag: int) -> None:
+                 encoder: Encoder | None, threads: int, z_lag: int, tau_input: bool) -> None:
         torch.set_num_threads(threads)
         self.spec, self.encoder = spec, encoder
         ac = ActorCritic(dims["obs"], dims["context"], dims["act"], rl)
-        context = make_context(spec.num_envs, encoder, z_lag)
+        context = make_context(spec.num_envs, encoder, z_lag, tau_input)
         self.worker = RolloutWorker(spec, ac, context, track_norm=True)
 
     def open_segment(self, generation: int, encoder_hash: str | None) -> SegmentPaths:
@@ -86,7 +86,8 @@ class RayRollouts:
     """
 
     def __init__(self, specs: Sequence[WorkerSpec], ac: ActorCritic, encoder: Any | None,
-                 rl: RLConfig, threads: int, address: str, z_lag: int = 0) -> None:
+                 rl: RLConfig, threads: int, address: str, z_lag: int = 0,
+                 tau_input: bool = False) -> None:
         private = is_private(address)
         self.ray = ray = import_ray(private)
         self.ac, self.encoder = ac, encoder
@@ -94,7 +95,8 @@ class RayRollouts:
         self._encoder_dirty = False  # the actors start with the encoder as it is now
         dims = {"obs": ac.obs_dim, "context": ac.context_dim, "act": ac.act_dim}
         actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RolloutActor)
-        self.actors = [actor.remote(spec, dims, rl, encoder, threads, z_lag) for spec in specs]
+        self.actors = [actor.remote(spec, dims, rl, encoder, threads, z_lag, tau_input)
+                       for spec in specs]
 
     def _lost(self, worker: int, generation: int,
               error: BaseException) -> RolloutWorkerLostError:

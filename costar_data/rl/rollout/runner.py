@@ -22,7 +22,7 @@ from gymnasium.vector import VectorEnv
 from costar_data.rl.episodes import EpisodeRecorder, EpisodeStats
 from costar_data.rl.networks import ActorCritic, RunningNorm
 from costar_data.rl.rollout.buffer import Rollout
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import Context
 from costar_data.store import EpisodeData
 
 # Where a step's time goes: acting, env stepping, the context window and its encoder call, the
@@ -72,7 +72,7 @@ class EnvStepper:
     Args:
         envs: from ``make_vector_env`` (same-step autoreset).
         ac: the policy.
-        context: z (WindowContext) or τ (ThresholdContext) per env.
+        context: z (WindowContext), [z, τ] (ZTauContext) or τ (ThresholdContext) per env.
         max_episode_steps: the envs' episode limit.
         policy: policy id written with every episode.
         update_norm: fold every step's inputs into the policy's normaliser (training only).
@@ -82,7 +82,7 @@ class EnvStepper:
             (training; evaluation needs none).
     """
 
-    def __init__(self, envs: VectorEnv, ac: ActorCritic, context: WindowContext | ThresholdContext,
+    def __init__(self, envs: VectorEnv, ac: ActorCritic, context: Context,
                  max_episode_steps: int, policy: str, update_norm: bool = False,
                  epoch_norm: RunningNorm | None = None,
                  task_index: Mapping[str, int] | None = None) -> None:

@@ -21,7 +21,7 @@ from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.episodes import EpisodeStats
 from costar_data.rl.networks import ActorCritic, RunningNorm
 from costar_data.rl.rollout.buffer import Rollout
-from costar_data.rl.rollout.context import ThresholdContext, WindowContext
+from costar_data.rl.rollout.context import Context
 from costar_data.rl.rollout.runner import EnvStepper, Runner
 from costar_data.rl.rollout.vec_env import make_vector_env
 from costar_data.store import SegmentWriter, Store
@@ -103,7 +103,7 @@ class RolloutWorker:
     """
 
     def __init__(self, spec: WorkerSpec, ac: ActorCritic,
-                 context: WindowContext | ThresholdContext, track_norm: bool = False) -> None:
+                 context: Context, track_norm: bool = False) -> None:
         self.spec = spec
         self.store = Store(spec.store, create=True)
         self.track_norm = track_norm

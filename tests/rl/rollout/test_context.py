@@ -11,7 +11,13 @@ import torch
 from costar_data.encoder.config import EncoderConfig
 from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
-from costar_data.rl.rollout.context import ThresholdContext, TracedCalls, WindowContext
+from costar_data.rl.rollout.context import (
+    ThresholdContext,
+    TracedCalls,
+    WindowContext,
+    ZTauContext,
+    make_context,
+)
 
 OBS, ACT = 3, 2
 
@@ -92,6 +98,30 @@ def test_threshold_context_follows_the_task():
     np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [20.0, 25.0, 30.0])
     ctx.end_episodes(np.array([True, False, False]), np.array([40.0, 99.0, 99.0]))
     np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [40.0, 25.0, 30.0])
+
+
+def test_z_tau_context_puts_the_task_tau_beside_z():
+    k, n = 4, 3
+    window_only = WindowContext(n, FakeEncoder(k))
+    ctx = make_context(n, FakeEncoder(k), tau_input=True)
+    assert isinstance(ctx, ZTauContext) and ctx.dim == 3 + 1
+    rng = np.random.default_rng(0)
+    for c in (ctx, window_only):
+        c.begin(np.array([20.0, 25.0, 30.0]))
+    for t in range(3):
+        step = _step(rng, n, t)
+        for c in (ctx, window_only):
+            c.observe(**step)
+        value = ctx.value().numpy()
+        np.testing.assert_array_equal(value[:, :3], window_only.value().numpy())
+        np.testing.assert_array_equal(value[:, 3], [20.0, 25.0, 30.0])
+    done, new_tau = np.array([False, True, False]), np.array([0.0, 40.0, 0.0])
+    for c in (ctx, window_only):
+        c.end_episodes(done, new_tau)
+    value = ctx.value().numpy()
+    np.testing.assert_array_equal(value[:, :3], window_only.value().numpy())
+    assert value[1, 0] == 0.0  # the ended episode's window is empty again
+    np.testing.assert_array_equal(value[:, 3], [20.0, 40.0, 30.0])
 
 
 @pytest.fixture
