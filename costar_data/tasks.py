@@ -239,8 +239,10 @@ _MULTI_SCHEDULES = {
 }
 _OOD_COST_SCHEDULES = {"goal": ("ood-a", "ood-b"), "velocity": ("half@0", "scale=0.75@300")}
 _MULTI_THRESHOLDS = (20.0, 25.0)
+# τ outside the training range, between and beyond the OOD thresholds (never equal to them)
+TAU_SPAN_THRESHOLDS = (5.0, 12.5, 17.5, 32.5, 37.5, 45.0)
 
-SUITES = ("train", "ood-cost", "ood-threshold", "multi")
+SUITES = ("train", "ood-cost", "ood-threshold", "multi", "tau-span")
 
 
 def _family(env: str) -> str:
@@ -257,8 +259,11 @@ def suite(name: str, env: str, seed: int = 0, n_tasks: int = 8) -> list[TaskSpec
     Args:
         name: ``train`` (``n_tasks`` thresholds τ ~ U[20, 30] rounded to 0.1, the training
             schedule), ``ood-cost`` (the two OOD schedules at τ = 30), ``ood-threshold``
-            (τ ∈ {10, 15, 35, 40}, training schedule) or ``multi`` (four schedules × τ ∈ {20, 25},
-            so tasks differ by cost function and not only by τ).
+            (τ ∈ {10, 15, 35, 40}, training schedule), ``multi`` (four schedules × τ ∈ {20, 25},
+            so tasks differ by cost function and not only by τ) or ``tau-span`` (training
+            schedule, τ ∈ {5, 12.5, 17.5, 32.5, 37.5, 45}: for an encoder's offline store, so
+            that z has seen τ beyond the training range, where it does not extrapolate:
+            benchmarks/results/tau-extrapolation.md).
         env: environment family.
         seed: seeds the τ draws of ``train``; other suites are fixed.
         n_tasks: number of tasks of ``train``.
@@ -274,6 +279,8 @@ def suite(name: str, env: str, seed: int = 0, n_tasks: int = 8) -> list[TaskSpec
         return [TaskSpec(env, s, 30.0) for s in _OOD_COST_SCHEDULES[family]]
     if name == "ood-threshold":
         return [TaskSpec(env, DEFAULT_SCHEDULE[env], tau) for tau in OOD_THRESHOLDS]
+    if name == "tau-span":
+        return [TaskSpec(env, DEFAULT_SCHEDULE[env], tau) for tau in TAU_SPAN_THRESHOLDS]
     if name == "multi":
         schedules = _MULTI_SCHEDULES[family]
         return [TaskSpec(env, s, tau) for tau in _MULTI_THRESHOLDS for s in schedules]

@@ -39,6 +39,8 @@ def test_named_suites_follow_the_paper() -> None:
     assert [t.id for t in suite("ood-cost", "CarGoal")] == [
         "CarGoal:A>B@0:tau=30", "CarGoal:B>A@300:tau=30"]
     assert [t.threshold for t in suite("ood-threshold", "SwimmerVelocity")] == [10, 15, 35, 40]
+    span = suite("tau-span", "SwimmerVelocity")  # τ the policy never trains on, for an encoder
+    assert all(not 20 <= t.threshold <= 30 and t.threshold not in (10, 15, 35, 40) for t in span)
     multi = suite("multi", "PointGoal")
     by_tau: dict[float, set[str]] = {}
     for t in multi:

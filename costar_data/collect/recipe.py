@@ -31,7 +31,8 @@ class Recipe:
     env: str = field(default="PointGoal", metadata={
         "help": "environment family: PointGoal, CarGoal, SwimmerVelocity or HumanoidVelocity"})
     suite: str = field(default="train", metadata={
-        "help": "task suite: train, ood-cost, ood-threshold or multi (ignored when tasks given)"})
+        "help": "task suite: train, ood-cost, ood-threshold, multi or tau-span (ignored when "
+                "tasks given)"})
     tasks: tuple[str, ...] = field(default=(), metadata={
         "help": "explicit task ids, comma-separated on the CLI; they replace the suite"})
     n_tasks: int = field(default=8, metadata={

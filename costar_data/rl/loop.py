@@ -67,7 +67,7 @@ class LoopConfig:
     algo: str = option("costar", "costar (CRPO on s, z), mcrpo (CRPO on s, τ), "
                                  "mcup (CUP on s, τ)", ALGOS)
     env: str = option("PointGoal", "environment family", ENVS)
-    suite: str = option("train", "task suite (train, ood-cost, ood-threshold, multi) or "
+    suite: str = option("train", "task suite (train, ood-cost, ood-threshold, multi, tau-span) or "
                                  "comma-separated task ids; a task is drawn per episode")
     steps: int = option(200_000, "total env steps (rounded up to whole epochs)")
     envs: int = option(16, "parallel envs in all (with --backend ray, split among the workers)")
