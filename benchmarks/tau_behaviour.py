@@ -161,10 +161,11 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
 
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -> Path:
     distance = RLConfig().distance
-    stem = f"tau-behaviour-{args.env}"
-    plot = RESULTS / f"{stem}.png"
+    out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
+    plot = out.with_suffix(".png")
     _plot(plot, args.env, summaries)
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    encoders = sorted({s["encoder"] for s in summaries.values() if s["encoder"]})
     lines = [
         f"# Does cost follow τ? {args.env}, {args.steps:,} env steps per run", "",
         f"Command: `{command}`  ",
@@ -175,6 +176,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -
         f"`{DEFAULT_SCHEDULE[args.env]}`, once with the policy's mean action (deterministic, "
         f"`costar-eval`'s default) and once sampling actions (stochastic, `--stochastic`: the "
         f"policy CRPO trains and whose expected cost its constraint is about).  ",
+        "COSTAR's encoder: " + (", ".join(f"`{e}`" for e in encoders) or "none") + ".  ",
         f"Target (issue #10): Spearman ρ(τ, mean cost) ≥ {TARGET_RHO} per seed; η = {distance}.",
         "", "| policy | method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
         + " | ρ | τ with cost ≤ τ+η | mean return |",
@@ -194,7 +196,6 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -
             rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
             lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
     lines += ["", f"![cost against τ]({plot.name})", ""]
-    out = RESULTS / f"{stem}.md"
     out.write_text("\n".join(lines) + "\n" + hand_written(out))
     return out
 
@@ -216,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoder", default=None, help="encoder checkpoint for costar (default: "
                    "pretrain one on the env's train suite)")
     p.add_argument("--out", type=Path, default=Path("runs/tau-behaviour"), help="runs root")
+    p.add_argument("--results", type=Path, default=None, help="results file (its plot: the "
+                   "same name, .png; default: benchmarks/results/tau-behaviour-<env>.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--report-only", action="store_true",
                    help="train nothing: evaluate and report the runs that have finished")
@@ -239,9 +242,11 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 run = _train(args, root, algo, rule, seed,
                              encoder if METHODS[algo][0] == "costar" else None)
+                trained_with = load_checkpoint(run / CHECKPOINT_NAME)["config"].get("encoder")
                 for mode in MODES:
                     summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
                                                                    distance)
+                    summaries[(algo, rule, seed, mode)]["encoder"] = trained_with
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
     print(f"wrote {_write(args, summaries, command.strip())}")
