@@ -44,7 +44,8 @@ class _RolloutActor:
     """The Ray actor around one :class:`RolloutWorker` (its own policy and encoder copies)."""
 
     def __init__(self, spec: WorkerSpec, dims: dict[str, int], rl: RLConfig,
-                 encoder: Encoder | None, threads: int, z_lag: int, tau_input: bool) -> None:
+                 encoder: Encoder | None, threads: int, z_lag: int,
+                 tau_input: bool = False) -> None:
         torch.set_num_threads(threads)
         self.spec, self.encoder = spec, encoder
         ac = ActorCritic(dims["obs"], dims["context"], dims["act"], rl)
