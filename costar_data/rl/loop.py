@@ -99,7 +99,9 @@ class LoopConfig:
                            "encoder on the critical path)")
     tau_input: bool = option(False, "COSTAR: actor and critics get τ itself beside z (context "
                                     "[z, τ]); z orders τ only inside its encoder store's τ "
-                                    "range (benchmarks/results/tau-extrapolation.md)")
+                                    "range (benchmarks/results/tau-extrapolation.md), but "
+                                    "this did not make cost follow τ either "
+                                    "(tau-behaviour-span-SwimmerVelocity.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)

@@ -7,7 +7,8 @@ transition is handed to the encoder raw once, when it arrives (``encoder.prepare
 normalises and embeds its token features), and the window keeps the prepared tokens, so a step
 prepares N tokens instead of N·k; all envs' windows then go through the encoder in one batched call
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
-``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone.
+``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone, and ``ZTauContext``
+(COSTAR with ``--tau-input``) over both, [z, τ].
 
 With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
 the new windows to that thread and takes the z of the windows one transition older, so the
@@ -279,7 +280,8 @@ class ZTauContext:
 
     z reads τ from the window's tokens through a contrastively trained encoder, which orders τ
     inside the τ range of its store but not beyond it (benchmarks/results/tau-extrapolation.md);
-    τ in the clear lets the policy extrapolate to new thresholds as the baselines' does.
+    τ in the clear is there for the policy to extrapolate as the baselines' does. Measured, it
+    did not make COSTAR's cost follow τ (tau-behaviour-span-SwimmerVelocity.md): a variant.
     """
 
     def __init__(self, window: WindowContext, threshold: ThresholdContext) -> None:
