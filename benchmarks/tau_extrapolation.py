@@ -29,6 +29,7 @@ from _runs import hand_written
 
 from costar_data.encoder import load as load_encoder
 from costar_data.encoder.features import token_matrix
+from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.store import Store
 from costar_data.tasks import TRAIN_TAU_RANGE
 
@@ -85,9 +86,9 @@ def measure(path: str, store: Store, per_task: int, seed: int) -> dict:
             "trained_taus": sorted(set(store_taus(encoder)))}
 
 
-def store_taus(encoder: object) -> list[float]:
+def store_taus(encoder: SafeTaskEncoder) -> list[float]:
     """τ of the tasks the encoder was pretrained on (its checkpoint's task ids)."""
-    ids = getattr(encoder, "metadata", {}).get("tasks") or []
+    ids = encoder.metadata.get("tasks") or []
     return [float(i.rsplit("tau=", 1)[1]) for i in ids if "tau=" in i]
 
 
