@@ -14,7 +14,8 @@
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
    R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer; the defaults),
    ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and the named
-   variants ``ours-2layer`` and ``ours-recent`` (``VARIANTS``).
+   variants ``ours-2layer``, ``ours-recent``, ``ours-small`` (width 32, 2 heads, ff 64) and
+   ``ours-small-recent`` (``VARIANTS``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -74,15 +75,21 @@ from costar_data.store import Store
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
 COST = RESULTS.with_name("conditioning-cost.md")
+# A narrower transformer (half the width, 2 heads, half the feed-forward): about half the
+# online call's time (loop.md's ``costar-small``), for issue 11's PointGoal loop target.
+SMALL = ["--width", "32", "--heads", "2", "--ff-width", "64"]
 # Pretraining flags per variant. The paper and recent-label variants were measured with the
 # 2-layer encoder (the default until 2026-12-16) and keep it, so their rows stay what was run.
 VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2"],
             "ours-2layer": ["--layers", "2"],
-            "ours-recent": ["--labels", "recent", "--layers", "2"]}
+            "ours-recent": ["--labels", "recent", "--layers", "2"],
+            "ours-small": SMALL, "ours-small-recent": [*SMALL, "--labels", "recent"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels, 1 layer)",
                  "paper": "paper (raw tokens, task labels; 2 layers)",
                  "ours-2layer": "ours, 2 transformer layers",
-                 "ours-recent": "ours, 2 layers, labels by the last k/4 steps"}
+                 "ours-recent": "ours, 2 layers, labels by the last k/4 steps",
+                 "ours-small": "ours, width 32, 2 heads, ff 64",
+                 "ours-small-recent": "ours, width 32, 2 heads, ff 64, labels by the last k/4"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

@@ -19,6 +19,8 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   are in conditioning.md;
 - ``costar-paper``: the default with the paper's raw tokens (``tokens="paper"``): what the
   invariant token features cost the online loop (issue 10's budget: at most 10 % per step);
+- ``costar-small``: the default with a narrower transformer (width 32, 2 heads, feed-forward
+  64): fewer FLOPs per call; its probe accuracy and switch latency are in conditioning.md;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -58,12 +60,14 @@ VARIANTS = {
     "costar-k32": {"algo": "costar", "vector": "sync"},
     "costar-2layer": {"algo": "costar", "vector": "sync"},
     "costar-paper": {"algo": "costar", "vector": "sync"},
+    "costar-small": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
 ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
-            "costar-paper": {"tokens": "paper"}}
+            "costar-paper": {"tokens": "paper"},
+            "costar-small": {"width": 32, "heads": 2, "ff_width": 64}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
