@@ -28,8 +28,8 @@ import torch
 from _runs import hand_written
 
 from costar_data.encoder import load as load_encoder
-from costar_data.encoder.features import token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
+from costar_data.encoder.probe import full_windows, windows_ending_at
 from costar_data.store import Store
 from costar_data.tasks import TRAIN_TAU_RANGE
 
@@ -48,15 +48,9 @@ def in_range_windows(store: Store, k: int, per_task: int, seed: int
     for spec in store.tasks():
         if not low <= spec.threshold <= high:
             continue
-        data = store.load(spec.id)
-        order = np.lexsort((data["t"], data["episode"]))
-        data = {name: values[order] for name, values in data.items()}
-        raw = token_matrix(data, data["obs"].shape[1], data["action"].shape[1])
-        episode, t = data["episode"], data["t"]
-        ends = np.flatnonzero(t >= k - 1)
-        ends = ends[episode[ends - (k - 1)] == episode[ends]]
+        raw, _, ends = full_windows(store.load(spec.id), k)
         ends = rng.choice(ends, size=min(per_task, len(ends)), replace=False)
-        windows.append(raw[torch.as_tensor(ends)[:, None] - (k - 1) + torch.arange(k)])
+        windows.append(windows_ending_at(raw, ends, k))
         taus += [spec.threshold] * len(ends)
     if not windows:
         raise SystemExit(f"{store.path}: no task with τ in {TRAIN_TAU_RANGE}")

@@ -26,23 +26,32 @@ def schedule_label(spec: TaskSpec, t: int) -> str:
     return spec.constraint_at(t).schedule
 
 
+def full_windows(data: dict[str, np.ndarray], k: int
+                 ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """One task's transitions as raw tokens in (episode, t) order, their steps t, and the rows
+    that end a full k-window lying inside one episode."""
+    order = np.lexsort((data["t"], data["episode"]))
+    raw = token_matrix(data, data["obs"].shape[1], data["action"].shape[1])[order]
+    episode, t = data["episode"][order], data["t"][order]
+    ends = np.flatnonzero(t >= k - 1)
+    return raw, t, ends[episode[ends - (k - 1)] == episode[ends]]
+
+
+def windows_ending_at(raw: torch.Tensor, ends: np.ndarray, k: int) -> torch.Tensor:
+    """The k-windows ``[W, k, F]`` of ``raw`` whose last rows are ``ends``."""
+    return raw[torch.as_tensor(np.asarray(ends))[:, None] - (k - 1) + torch.arange(k)]
+
+
 def constraint_windows(store: Store, k: int, stride: int) -> tuple[torch.Tensor, np.ndarray]:
     """Raw tokens ``[W, k, F]`` of full windows wholly inside one constraint, ending every
     ``stride`` steps, and the label of each."""
     tokens, labels = [], []
     for spec in store.tasks():
-        data = store.load(spec.id)
-        obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-        raw = token_matrix(data, obs_dim, act_dim)
-        episode, t = data["episode"], data["t"]
-        order = np.lexsort((t, episode))
-        raw, episode, t = raw[order], episode[order], t[order]
+        raw, t, ends = full_windows(store.load(spec.id), k)
         per_step = [schedule_label(spec, s) for s in range(int(t.max()) + 1)]
-        ends = np.flatnonzero((t >= k - 1) & (t % stride == stride - 1))
-        ends = ends[episode[ends - (k - 1)] == episode[ends]]
+        ends = ends[t[ends] % stride == stride - 1]
         keep = [e for e in ends if per_step[t[e] - (k - 1)] == per_step[t[e]]]
-        index = torch.as_tensor(np.asarray(keep))[:, None] - (k - 1) + torch.arange(k)
-        tokens.append(raw[index])
+        tokens.append(windows_ending_at(raw, keep, k))
         labels.extend(per_step[t[e]] for e in keep)
     return torch.cat(tokens), np.asarray(labels)
 
