@@ -20,6 +20,12 @@ Masks: ``full`` (every window has k real transitions: the loop's steady state) a
 repeat the variants take turns, so load from other processes hits them alike; the table gives
 µs per env-step (call time / 16), median (min–max) over repeats, and the median of the
 per-repeat ratios. Every cell also checks max |z_variant − z_off|.
+
+A second table times the lean path alone (full windows, 1 thread) for encoder shapes
+(``SHAPES``: the default, 2 layers, and the narrower ``small`` of width 32, 2 heads,
+feed-forward 64), taking turns within each repeat, with each shape's ratio to the default:
+what a shape saves the online loop per step before its conditioning is weighed
+(conditioning.md).
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ RESULTS = Path(__file__).parent / "results" / "encoder-call.md"
 ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
 VARIANTS = ("off", "on", "lean")
 MASKS = ("full", "padded")
+SHAPES = {"default": {}, "2 layers": {"layers": 2},
+          "small": {"width": 32, "heads": 2, "ff_width": 64}}
 ENVS_PER_CALL = 16
 
 
@@ -94,17 +102,40 @@ def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
             "diff": max(float((z[n] - z["off"]).abs().max()) for n in variants)}
 
 
+def _shapes(env: str, repeats: int, calls: int) -> dict[str, list[float]]:
+    """µs per env-step of the lean call (full windows, 1 thread) for each of ``SHAPES``."""
+    torch.set_num_threads(1)
+    obs_dim, act_dim = ENVS[env]
+    mask = _mask("full", EncoderConfig().window)
+    runs = {}
+    for name, shape in SHAPES.items():
+        torch.manual_seed(0)
+        model = SafeTaskEncoder(EncoderConfig(**shape), obs_dim, act_dim).eval()
+        raw = torch.randn(ENVS_PER_CALL, model.config.window, model.raw_features)
+        tokens = normalise(model.layout.derive(raw), model.feature_mean, model.feature_std)
+        runs[name] = _variants(model, tokens)["lean"]
+        runs[name](mask)  # warm-up
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, f in runs.items():
+            start = time.perf_counter()
+            for _ in range(calls):
+                f(mask)
+            times[name].append((time.perf_counter() - start) / calls / ENVS_PER_CALL * 1e6)
+    return times
+
+
 def _fmt(values: list[float]) -> str:
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}–{max(values):,.0f})"
 
 
-def _ratio(times: dict[str, list[float]], num: str) -> str:
-    ratios = [a / b for a, b in zip(times[num], times["lean"], strict=True)]
+def _ratio(times: dict[str, list[float]], num: str, den: str = "lean") -> str:
+    ratios = [a / b for a, b in zip(times[num], times[den], strict=True)]
     return f"{statistics.median(ratios):.2f} ({min(ratios):.2f}–{max(ratios):.2f})"
 
 
-def _report(command: str, cells: dict, repeats: int, calls: tuple[int, int], load: tuple,
-            rss_mib: float) -> str:
+def _report(command: str, cells: dict, shapes: dict, repeats: int, calls: tuple[int, int],
+            load: tuple, rss_mib: float) -> str:
     lines = [
         "# One batched encoder call per env step: module forward vs the lean path", "",
         f"Command: `{command}`  ",
@@ -133,6 +164,16 @@ def _report(command: str, cells: dict, repeats: int, calls: tuple[int, int], loa
         lines.append(f"| {env} | {kind} | {threads} | {_fmt(t['off'])} | {_fmt(t['on'])} | "
                      f"{_fmt(t['lean'])} | {_ratio(t, 'off')} | {_ratio(t, 'on')} | "
                      f"{cell['diff']:.1e} |")
+    lines += ["", "## The lean call by encoder shape (full windows, 1 thread)", "",
+              "µs per env-step, median (min–max) over the same repeats; the ratio is the "
+              "median (min–max) of each repeat's time over the default's.", "",
+              "| env | " + " | ".join(SHAPES) + " | "
+              + " | ".join(f"{n} / default" for n in SHAPES if n != "default") + " |",
+              "|---|" + "---|" * (2 * len(SHAPES) - 1)]
+    for env, t in shapes.items():
+        lines.append(f"| {env} | " + " | ".join(_fmt(t[n]) for n in SHAPES) + " | "
+                     + " | ".join(_ratio(t, n, "default") for n in SHAPES if n != "default")
+                     + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -158,11 +199,12 @@ def main() -> None:
                 print(env, kind, threads,
                       {n: round(statistics.median(v)) for n, v in cell["times"].items()},
                       flush=True)
+    shapes = {env: _shapes(env, args.repeats, args.calls) for env in ENVS}
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     command = "python benchmarks/encoder_call.py" + (" --quick" if args.quick else "")
     if not args.quick and (args.repeats, args.calls) != (11, 20):
         command += f" --repeats {args.repeats} --calls {args.calls}"
-    report = _report(command, cells, args.repeats, (args.calls, quarter),
+    report = _report(command, cells, shapes, args.repeats, (args.calls, quarter),
                      (load_before, os.getloadavg()), rss_mib)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report)
