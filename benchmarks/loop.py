@@ -26,13 +26,14 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
 
 Every run is a fresh subprocess (its own peak RSS, children included for async), variants take
 turns within each repeat so load from other processes hits them alike, and the table reports
-medians of the repeats with min–max. env-steps/s counts every second of ``train`` (setup,
-rollout, update, checkpoint) at the default cadence of the evaluation curve: a run of one epoch
-evaluates once after it, a long run once every ``--eval-every`` 5 epochs, so the rate is
-env steps / (wall − eval + eval / 5), the long run's mean per epoch. The split buckets are the
-loop's own timers, eval at that cadence; ``other`` is the rest of the wall time (env and
-encoder setup, logs, checkpoint). One batched encoder call alone
-(module forward vs the inference path) is timed by ``benchmarks/encoder_call.py``.
+medians of the repeats with min–max, and each ratio to MCRPO is the median of the repeats'
+side-by-side ratios (the machine's speed drifts between repeats). env-steps/s counts every
+second of ``train`` (setup, rollout, update, checkpoint) at the default cadence of the
+evaluation curve: a run of one epoch evaluates once after it, a long run once every
+``--eval-every`` 5 epochs, so the rate is env steps / (wall − eval + eval / 5), the long run's
+mean per epoch. The split buckets are the loop's own timers, eval at that cadence; ``other`` is
+the rest of the wall time (env and encoder setup, logs, checkpoint). One batched encoder call
+alone (module forward vs the inference path) is timed by ``benchmarks/encoder_call.py``.
 """
 
 from __future__ import annotations
@@ -117,6 +118,19 @@ def _fmt_range(values: list[float]) -> str:
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}–{max(values):,.0f})"
 
 
+def _rate(run: dict) -> float:
+    return run["env_steps"] / run["wall"]
+
+
+def _ratios(runs: list[dict], base: list[dict]) -> list[float]:
+    """Each repeat's env-steps/s over the base variant's in the same repeat (side by side)."""
+    return [_rate(a) / _rate(b) for a, b in zip(runs, base, strict=True)]
+
+
+def _fmt_ratio(ratios: list[float]) -> str:
+    return f"{statistics.median(ratios):.2f} ({min(ratios):.2f}–{max(ratios):.2f})"
+
+
 def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     command = "python benchmarks/loop.py" + (" --quick" if args.quick else "")
     if set(args.variants) != set(VARIANTS):
@@ -125,14 +139,16 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
         "# Online loop throughput (costar-finetune)", "",
         f"Command: `{command}`  ",
         f"Run: {args.envs} envs, {args.steps_per_epoch} env steps per epoch, {args.epochs} "
-        f"epoch(s) per run, {args.repeats} repeat(s) per variant (variants take turns), "
+        f"epoch(s) per run, {args.repeats} repeat(s) per variant (variants take turns, in an order "
+        "that rotates per repeat), "
         f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; 1-min load average "
         f"{load[0]:.2f} before, {load[1]:.2f} after  ",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
         f"(shared with the rest of the team), Python {platform.python_version()}; torch 1 "
         "intra-op thread (`--threads 1`, the default)", "",
         "env-steps/s = env steps / wall seconds of the whole `train()` call (setup, rollout, "
-        "store writes, update, logs, checkpoint), median (min–max) over repeats. The split is "
+        "store writes, update, logs, checkpoint), median (min–max) over repeats; vs mcrpo = "
+        "median (min–max) of each repeat's ratio to MCRPO in the same repeat. The split is "
         "the share of that wall time in each of the loop's timers (median run): env = "
         "`VectorEnv.step`; encoder = window update + the step's wait for its batched encoder "
         "call (with --z-lag 1 only what the env step did not overlap); policy "
@@ -150,31 +166,29 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
         "|---" * (5 + len(BUCKETS)) + "|",
     ]
     for env in ENVS:
-        base = statistics.median(r["env_steps"] / r["wall"] for r in results[env]["mcrpo"])
+        base = results[env]["mcrpo"]
         for variant, runs in results[env].items():
-            sps = [r["env_steps"] / r["wall"] for r in runs]
-            mid = sorted(runs, key=lambda r: r["env_steps"] / r["wall"])[len(runs) // 2]
+            mid = sorted(runs, key=_rate)[len(runs) // 2]
             split = [f"{100 * mid['timings'][b] / mid['wall']:.0f} %" for b in BUCKETS]
             rss = max(r["peak_rss_mib"] for r in runs)
             kids = max(r["children_peak_rss_mib"] for r in runs)
             rss_text = f"{rss:.0f}" + (f" (+{kids:.0f} children)" if kids > 1 else "")
-            lines.append(f"| {env} | {variant} | {_fmt_range(sps)} | "
-                         f"{statistics.median(sps) / base:.2f} | " + " | ".join(split)
+            lines.append(f"| {env} | {variant} | {_fmt_range([_rate(r) for r in runs])} | "
+                         f"{_fmt_ratio(_ratios(runs, base))} | " + " | ".join(split)
                          + f" | {rss_text} |")
     lines.append("")
     for env in ENVS:
-        base = statistics.median(r["env_steps"] / r["wall"] for r in results[env]["mcrpo"])
-        for variant in ("costar", "costar-2layer"):
+        for variant in ("costar", "costar-2layer", "costar-small"):
             if variant not in results[env]:
                 continue
-            sps = statistics.median(r["env_steps"] / r["wall"] for r in results[env][variant])
-            lines.append(f"- {env}: {variant} at {sps / base:.2f}x MCRPO's env-steps/s (target "
-                         f"≥ 0.8x: {'met' if sps >= 0.8 * base else 'NOT met'}).")
+            ratio = statistics.median(_ratios(results[env][variant], results[env]["mcrpo"]))
+            lines.append(f"- {env}: {variant} at {ratio:.2f}x MCRPO's env-steps/s (median of "
+                         f"the repeats' side-by-side ratios; target ≥ 0.8x: "
+                         f"{'met' if ratio >= 0.8 else 'NOT met'}).")
     for env in ENVS:
         if {"costar", "costar-paper"} <= set(results[env]):
-            rate = {v: statistics.median(r["env_steps"] / r["wall"] for r in results[env][v])
-                    for v in ("costar", "costar-paper")}
-            slower = 1 - rate["costar"] / rate["costar-paper"]
+            slower = 1 - statistics.median(_ratios(results[env]["costar"],
+                                                   results[env]["costar-paper"]))
             lines.append(f"- {env}: the invariant token features cost {slower:+.1%} of the "
                          f"loop's env-steps/s against the paper's tokens (negative: faster; "
                          f"budget 10 %: {'met' if slower <= 0.1 else 'NOT met'}).")
@@ -207,7 +221,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             for env in ENVS:
-                for variant in variants:
+                turn = repeat % len(variants)  # no variant always runs first or last
+                for variant in variants[turn:] + variants[:turn]:
                     work = Path(tmp) / f"{env}-{variant}-{repeat}"
                     spec = {"env": env, "variant": variant, "envs": args.envs,
                             "steps": args.epochs * args.steps_per_epoch,
