@@ -22,7 +22,7 @@ from typing import Any
 
 from costar_data.encoder.checkpoint import load
 from costar_data.encoder.config import EncoderConfig, PretrainConfig
-from costar_data.encoder.data import store_fingerprint
+from costar_data.encoder.data import open_store, store_fingerprint
 from costar_data.encoder.errors import EncoderError
 from costar_data.encoder.train import CHECKPOINT_NAME, pretrain
 
@@ -41,10 +41,13 @@ def _add_fields(parser: argparse.ArgumentParser, cls: type, title: str) -> None:
         flag = "--" + field.name.replace("_", "-")
         help_text = field.metadata["help"]
         kind = _scalar_type(hints[field.name])
-        if kind is bool:
+        if kind is bool and field.default:
             group.add_argument(f"--no-{field.name.replace('_', '-')}", dest=field.name,
                                action="store_false", default=field.default,
                                help=f"turn off: {help_text}")
+            continue
+        if kind is bool:
+            group.add_argument(flag, action="store_true", help=help_text)
             continue
         default = "" if field.default is None else f" (default: {field.default})"
         group.add_argument(flag, type=kind, default=field.default,
@@ -81,14 +84,22 @@ def _already_trained(run: PretrainConfig, model: EncoderConfig) -> str | None:
     except EncoderError:
         return None
     saved = encoder.metadata["metrics"].get("pretrain_config")
+    if isinstance(saved, dict):  # a flag added since the checkpoint was made had its default
+        saved = {field.name: field.default for field in dataclasses.fields(PretrainConfig)} | saved
     if saved != dataclasses.asdict(run) or encoder.config != model:
         return None
     then = encoder.metadata["store"].get("segments")
-    now = store_fingerprint(run.store)["segments"]
+    now = store_fingerprint(run.store, skip=_damaged(run))["segments"]
     changed = ("" if then == now
                else f"; the store has changed since ({then} segments then, {now} now)")
     return (f"{PROG}: {path} was trained with these settings; reusing it (sha256 "
             f"{encoder.hash[:12]}){changed}; delete it or choose another --out to train again")
+
+
+def _damaged(run: PretrainConfig) -> set[str]:
+    """The segments a ``--skip-damaged`` run leaves out (none without the flag)."""
+    return set(open_store(run.store, skip_damaged=True).catalog().damaged) if run.skip_damaged \
+        else set()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -109,6 +109,10 @@ class PretrainConfig:
     )
     seed: int = _field(0, "seed of the episode split, the initial weights and the window draws")
     device: str = _field("auto", "'cpu', 'cuda' or 'auto' (cuda when available)", choices=DEVICES)
+    skip_damaged: bool = _field(
+        False, "train without the store's damaged segments (each named on stderr) instead of "
+        "stopping at the first; the checkpoint's store fingerprint counts only the segments read"
+    )
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "steps", "an integer >= 1", self.steps)

@@ -26,13 +26,16 @@ def _data_error(path: Path, error: StoreError) -> EncoderDataError:
     return EncoderDataError(str(error) if error.path else f"store {path}: {error}")
 
 
-def open_store(path: str | Path) -> Store:
-    """``Store(path)`` with a one-line ``EncoderDataError`` when it is missing or unreadable."""
+def open_store(path: str | Path, skip_damaged: bool = False) -> Store:
+    """``Store(path)`` with a one-line ``EncoderDataError`` when it is missing or unreadable
+    (``skip_damaged``: without its damaged segments, listed in ``catalog().damaged``)."""
     path = Path(path)
     if not path.is_dir():
         raise EncoderDataError(f"store {path}: no such directory (make one with costar-collect)")
     try:
-        return Store(path)
+        store = Store(path, skip_damaged=skip_damaged)
+        store.catalog()  # index now: a damaged segment fails here, with its name
+        return store
     except StoreError as error:
         raise _data_error(path, error) from None
 
@@ -86,9 +89,10 @@ def store_sampler(
     return tasks, sampler
 
 
-def store_fingerprint(path: str | Path) -> dict[str, Any]:
-    """sha256 over the closed segments' names and sizes: which data a checkpoint saw."""
-    segments = sorted(Path(path, "segments").glob("*.mcap"))
+def store_fingerprint(path: str | Path, skip: Collection[str] = ()) -> dict[str, Any]:
+    """sha256 over the closed segments' names and sizes (less ``skip``, those left out as
+    damaged): which data a checkpoint saw."""
+    segments = sorted(s for s in Path(path, "segments").glob("*.mcap") if s.name not in skip)
     digest = hashlib.sha256()
     total = 0
     for segment in segments:

@@ -9,6 +9,7 @@ config → store → window sampler (split by episode, normalised once) → mode
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -125,7 +126,11 @@ def pretrain(
 def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: bool,
               ranks: distributed.Ranks | None, device: torch.device) -> PretrainResult | None:
     started = time.perf_counter()
-    store = open_store(config.store)
+    store = open_store(config.store, skip_damaged=config.skip_damaged)
+    damaged = store.catalog().damaged
+    if ranks is None or ranks.main:
+        for name, problem in damaged.items():
+            print(f"{config.store}: left out damaged segment {name}: {problem}", file=sys.stderr)
     tasks, sampler = store_sampler(store, model_config.window, config.heldout_fraction,
                                    config.seed, device=device, tokens=model_config.tokens,
                                    labels=config.labels)
@@ -171,7 +176,7 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     metrics = _final_metrics(final, config, sampler, n, elapsed, history[-1]) | {"ranks": world}
     checkpoint = out / CHECKPOINT_NAME
     digest = save_checkpoint(checkpoint, model, metrics=metrics,
-                             store=store_fingerprint(config.store),
+                             store=store_fingerprint(config.store, skip=damaged),
                              tasks=[task.id for task in tasks], labels=config.labels)
     metrics_csv, curves, projection = out / "metrics.csv", out / "curves.png", out / "z_pca.png"
     write_metrics(metrics_csv, history)

@@ -3,6 +3,7 @@ argparse's usage errors with its exit 2."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -39,7 +40,8 @@ def test_every_config_field_has_a_flag_with_its_help() -> None:
     text = build_parser().format_help()
     for cls in (PretrainConfig, EncoderConfig):
         for field in cls.__dataclass_fields__.values():
-            flag = f"--no-{field.name}" if field.type == "bool" else f"--{field.name}"
+            negated = field.type == "bool" and field.default
+            flag = f"--no-{field.name}" if negated else f"--{field.name}"
             assert flag.replace("_", "-") in text
             assert field.metadata["help"].split()[0] in text
 
@@ -104,3 +106,24 @@ def test_bad_stores_fail_in_one_line(train_store: Path, one_task_store: Path, tm
         assert _exit_code(["--store", *argv, "--out", str(tmp_path / "out"), *SMALL_FLAGS]) == 1
         _assert_one_line(capsys.readouterr().err, message)
         assert not (tmp_path / "out").exists()
+
+
+def test_skip_damaged_trains_on_the_rest_and_names_what_it_left_out(train_store: Path,
+                                                                     tmp_path: Path,
+                                                                     capsys) -> None:
+    store = tmp_path / "store"
+    shutil.copytree(train_store, store)
+    (segment,) = (store / "segments").glob("*.mcap")
+    damaged = store / "segments" / "zz-cut.mcap"
+    damaged.write_bytes(segment.read_bytes()[: segment.stat().st_size // 2])
+    argv = ["--store", str(store), "--out", str(tmp_path / "out"), "--steps", "2", *SMALL_FLAGS]
+    assert _exit_code(argv) == 1
+    _assert_one_line(capsys.readouterr().err, "zz-cut.mcap")
+    assert not (tmp_path / "out").exists()
+
+    assert _exit_code([*argv, "--skip-damaged"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "left out damaged segment zz-cut.mcap" in err[0]
+    fingerprint = load(tmp_path / "out" / "encoder.pt").metadata["store"]
+    assert fingerprint["segments"] == 1 and fingerprint["bytes"] == segment.stat().st_size
+    assert damaged.stat().st_size == segment.stat().st_size // 2  # nothing stored is rewritten
