@@ -12,10 +12,10 @@
    encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
    PointGoal also ``--suite train`` at seed 0.
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
-   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer; the defaults),
-   ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and the named
-   variants ``ours-2layer``, ``ours-recent``, ``ours-small`` (width 32, 2 heads, ff 64) and
-   ``ours-small-recent`` (``VARIANTS``).
+   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer, width 32; the
+   defaults), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
+   the named variants ``ours-wide`` (width 64), ``ours-2layer``, ``ours-recent`` (labels by the
+   window's last k/4 steps) and ``ours-2layer-recent`` (``VARIANTS``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -75,21 +75,23 @@ from costar_data.store import Store
 RESULTS = Path(__file__).parent / "results" / "conditioning.md"
 FEATURES = RESULTS.with_name("conditioning-features.md")
 COST = RESULTS.with_name("conditioning-cost.md")
-# A narrower transformer (half the width, 2 heads, half the feed-forward): about half the
-# online call's time (loop.md's ``costar-small``), for issue 11's PointGoal loop target.
-SMALL = ["--width", "32", "--heads", "2", "--ff-width", "64"]
-# Pretraining flags per variant. The paper and recent-label variants were measured with the
-# 2-layer encoder (the default until 2026-12-16) and keep it, so their rows stay what was run.
-VARIANTS = {"ours": [], "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2"],
-            "ours-2layer": ["--layers", "2"],
-            "ours-recent": ["--labels", "recent", "--layers", "2"],
-            "ours-small": SMALL, "ours-small-recent": [*SMALL, "--labels", "recent"]}
-VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels, 1 layer)",
-                 "paper": "paper (raw tokens, task labels; 2 layers)",
-                 "ours-2layer": "ours, 2 transformer layers",
-                 "ours-recent": "ours, 2 layers, labels by the last k/4 steps",
-                 "ours-small": "ours, width 32, 2 heads, ff 64",
-                 "ours-small-recent": "ours, width 32, 2 heads, ff 64, labels by the last k/4"}
+# The transformer's shape until 2026-12-17 (width 64, 4 heads, feed-forward 128); the default
+# since is half as wide (loop.md: about 0.6x the online call's time). Variants measured with it
+# keep it, so their rows stay what was run; so do the 2-layer ones (the default until 2026-12-16).
+WIDE = ["--width", "64", "--heads", "4", "--ff-width", "128"]
+# Pretraining flags per variant.
+VARIANTS = {"ours": [],
+            "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE],
+            "ours-wide": WIDE,
+            "ours-2layer": ["--layers", "2", *WIDE],
+            "ours-recent": ["--labels", "recent"],
+            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, width 32)",
+                 "paper": "paper (raw tokens, task labels; 2 layers, width 64)",
+                 "ours-wide": "ours, width 64",
+                 "ours-2layer": "ours, 2 layers, width 64",
+                 "ours-recent": "ours, labels by the last k/4 steps",
+                 "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

@@ -179,6 +179,7 @@ def throughput(args: argparse.Namespace) -> None:
         f" --{flag} {getattr(args, flag)}" for flag in ("store", "steps", "repeats", "groups")
     )
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    model = EncoderConfig()
     lines = [
         "# Encoder training throughput: store-fed vs in-memory",
         "",
@@ -195,7 +196,8 @@ def throughput(args: argparse.Namespace) -> None:
         f"{sampler.steps('heldout'):,} held-out transitions, obs {sampler.obs_dim}, act "
         f"{sampler.act_dim} ({sampler.layout.kind} token of {sampler.layout.dim}); loaded and "
         f"normalised once in {load_s:.2f} s into {tokens_mib:.1f} MiB of tokens.",
-        f"Model: default `EncoderConfig` (transformer + residual, k = 64, width 64, 2 layers); "
+        f"Model: default `EncoderConfig` (transformer + residual, k = {model.window}, width "
+        f"{model.width}, {model.heads} heads, {model.layers} layer(s)); "
         f"batch {args.groups} groups × {n} tasks × 2 = {windows_per_step} windows of 64 "
         f"transitions per step.",
         "",

@@ -7,7 +7,7 @@ For PointGoal and SwimmerVelocity, in the same run, each variant trains one or m
 through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, logs, checkpoint):
 
 - ``costar``: CRPO on (s, z), frozen encoder (default ``EncoderConfig``: k = 64, 1 layer,
-  width 64; randomly initialised, which costs the same as a trained one), sync vector env, the
+  width 32; randomly initialised, which costs the same as a trained one), sync vector env, the
   default ``--z-lag 1``: each step's batched encoder call runs on a second thread while the envs
   step, and the policy acts on z of each env's last 64 transitions up to the previous one;
 - ``costar-lag0``: the same with ``--z-lag 0``: z of the latest window, the call on the step's
@@ -19,8 +19,9 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   are in conditioning.md;
 - ``costar-paper``: the default with the paper's raw tokens (``tokens="paper"``): what the
   invariant token features cost the online loop (issue 10's budget: at most 10 % per step);
-- ``costar-small``: the default with a narrower transformer (width 32, 2 heads, feed-forward
-  64): fewer FLOPs per call; its probe accuracy and switch latency are in conditioning.md;
+- ``costar-wide``: the default with the wider transformer it had until 2026-12-17 (width 64,
+  4 heads, feed-forward 128): what the width costs; its probe accuracy and switch latency are
+  in conditioning.md (``ours-wide``);
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -61,14 +62,14 @@ VARIANTS = {
     "costar-k32": {"algo": "costar", "vector": "sync"},
     "costar-2layer": {"algo": "costar", "vector": "sync"},
     "costar-paper": {"algo": "costar", "vector": "sync"},
-    "costar-small": {"algo": "costar", "vector": "sync"},
+    "costar-wide": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
 ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
             "costar-paper": {"tokens": "paper"},
-            "costar-small": {"width": 32, "heads": 2, "ff_width": 64}}
+            "costar-wide": {"width": 64, "heads": 4, "ff_width": 128}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -178,7 +179,7 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                          + f" | {rss_text} |")
     lines.append("")
     for env in ENVS:
-        for variant in ("costar", "costar-2layer", "costar-small"):
+        for variant in ("costar", "costar-2layer", "costar-wide"):
             if variant not in results[env]:
                 continue
             ratio = statistics.median(_ratios(results[env][variant], results[env]["mcrpo"]))

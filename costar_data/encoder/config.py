@@ -41,13 +41,16 @@ class EncoderConfig:
     residual: bool = _field(
         True, "the safe residual block E2, an MLP over the window's (cost, τ) added to z"
     )
-    width: int = _field(64, "token embedding and transformer model width")
-    heads: int = _field(4, "attention heads per transformer layer (must divide width)")
+    width: int = _field(32, "token embedding and transformer model width (64 with 4 heads and "
+                            "ff_width 128 until 2026-12-17: the same probe accuracy and switch "
+                            "latency, and ~1.7x the online call's time: "
+                            "benchmarks/results/conditioning.md, encoder-call.md)")
+    heads: int = _field(2, "attention heads per transformer layer (must divide width)")
     layers: int = _field(1, "transformer encoder layers (2: the same probe accuracy and "
                             "switch latency, a higher train-suite task accuracy, and an "
                             "online loop ~15 %% slower: benchmarks/results/conditioning.md, "
                             "loop.md)")
-    ff_width: int = _field(128, "hidden width of each transformer layer's feed-forward block")
+    ff_width: int = _field(64, "hidden width of each transformer layer's feed-forward block")
     mlp_hidden: int = _field(256, "hidden width of the 'mlp' architecture's two hidden layers")
     residual_hidden: int = _field(64, "hidden width of the safe residual block E2")
     z_dim: int = _field(16, "size of the task representation z")

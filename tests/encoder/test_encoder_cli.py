@@ -48,7 +48,7 @@ def test_every_config_field_has_a_flag_with_its_help() -> None:
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--steps", "0"], "steps = 0: expected an integer >= 1"),
-    (["--heads", "3"], "heads = 3: expected a divisor of width=64"),
+    (["--heads", "3"], "heads = 3: expected a divisor of width=32"),
     (["--batch-tasks", "1"], "batch_tasks = 1: expected an integer >= 2"),
     (["--eval-windows", "3"], "eval_windows = 3: expected an even integer >= 2"),
 ])
