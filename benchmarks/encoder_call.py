@@ -78,25 +78,38 @@ def _variants(model: SafeTaskEncoder, tokens: torch.Tensor
             "lean": lambda mask: model.encode_prepared(prepared, mask)}
 
 
-def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
-    """µs per env-step of each variant for one env layout, mask and thread count."""
-    torch.set_num_threads(threads)
+def _model_and_tokens(config: EncoderConfig, env: str
+                      ) -> tuple[SafeTaskEncoder, torch.Tensor]:
+    """A randomly initialised encoder for ``env``'s layout and 16 windows of its normalised
+    derived tokens (seeded, so every cell times the same inputs)."""
     obs_dim, act_dim = ENVS[env]
     torch.manual_seed(0)
-    model = SafeTaskEncoder(EncoderConfig(), obs_dim, act_dim).eval()
-    k = model.config.window
-    raw = torch.randn(ENVS_PER_CALL, k, model.raw_features)
-    tokens = normalise(model.layout.derive(raw), model.feature_mean, model.feature_std)
-    mask = _mask(kind, k)
-    variants = _variants(model, tokens)
-    z = {name: f(mask) for name, f in variants.items()}  # also warms up
-    times: dict[str, list[float]] = {name: [] for name in variants}
+    model = SafeTaskEncoder(config, obs_dim, act_dim).eval()
+    raw = torch.randn(ENVS_PER_CALL, model.config.window, model.raw_features)
+    return model, normalise(model.layout.derive(raw), model.feature_mean, model.feature_std)
+
+
+def _take_turns(calls_by_name: dict[str, Callable[[torch.Tensor], torch.Tensor]],
+                mask: torch.Tensor, repeats: int, calls: int) -> dict[str, list[float]]:
+    """µs per env-step of each call, the calls taking turns within each repeat."""
+    times: dict[str, list[float]] = {name: [] for name in calls_by_name}
     for _ in range(repeats):
-        for name, f in variants.items():
+        for name, f in calls_by_name.items():
             start = time.perf_counter()
             for _ in range(calls):
                 f(mask)
             times[name].append((time.perf_counter() - start) / calls / ENVS_PER_CALL * 1e6)
+    return times
+
+
+def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
+    """µs per env-step of each variant for one env layout, mask and thread count."""
+    torch.set_num_threads(threads)
+    model, tokens = _model_and_tokens(EncoderConfig(), env)
+    mask = _mask(kind, model.config.window)
+    variants = _variants(model, tokens)
+    z = {name: f(mask) for name, f in variants.items()}  # also warms up
+    times = _take_turns(variants, mask, repeats, calls)
     torch.backends.mha.set_fastpath_enabled(True)  # PyTorch's default
     return {"times": times,
             "diff": max(float((z[n] - z["off"]).abs().max()) for n in variants)}
@@ -105,24 +118,12 @@ def _cell(env: str, kind: str, threads: int, repeats: int, calls: int) -> dict:
 def _shapes(env: str, repeats: int, calls: int) -> dict[str, list[float]]:
     """µs per env-step of the lean call (full windows, 1 thread) for each of ``SHAPES``."""
     torch.set_num_threads(1)
-    obs_dim, act_dim = ENVS[env]
     mask = _mask("full", EncoderConfig().window)
     runs = {}
     for name, shape in SHAPES.items():
-        torch.manual_seed(0)
-        model = SafeTaskEncoder(EncoderConfig(**shape), obs_dim, act_dim).eval()
-        raw = torch.randn(ENVS_PER_CALL, model.config.window, model.raw_features)
-        tokens = normalise(model.layout.derive(raw), model.feature_mean, model.feature_std)
-        runs[name] = _variants(model, tokens)["lean"]
+        runs[name] = _variants(*_model_and_tokens(EncoderConfig(**shape), env))["lean"]
         runs[name](mask)  # warm-up
-    times: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(repeats):
-        for name, f in runs.items():
-            start = time.perf_counter()
-            for _ in range(calls):
-                f(mask)
-            times[name].append((time.perf_counter() - start) / calls / ENVS_PER_CALL * 1e6)
-    return times
+    return _take_turns(runs, mask, repeats, calls)
 
 
 def _fmt(values: list[float]) -> str:

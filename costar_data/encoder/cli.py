@@ -98,8 +98,9 @@ def _already_trained(run: PretrainConfig, model: EncoderConfig) -> str | None:
 
 def _damaged(run: PretrainConfig) -> set[str]:
     """The segments a ``--skip-damaged`` run leaves out (none without the flag)."""
-    return set(open_store(run.store, skip_damaged=True).catalog().damaged) if run.skip_damaged \
-        else set()
+    if not run.skip_damaged:
+        return set()
+    return set(open_store(run.store, skip_damaged=True).catalog().damaged)
 
 
 def main(argv: list[str] | None = None) -> int:
