@@ -32,14 +32,19 @@ side-by-side ratios (the machine's speed drifts between repeats). env-steps/s co
 second of ``train`` (setup, rollout, update, checkpoint) at the default cadence of the
 evaluation curve: a run of one epoch evaluates once after it, a long run once every
 ``--eval-every`` 5 epochs, so the rate is env steps / (wall − eval + eval / 5), the long run's
-mean per epoch. The split buckets are the loop's own timers, eval at that cadence; ``other`` is
-the rest of the wall time (env and encoder setup, logs, checkpoint). One batched encoder call
-alone (module forward vs the inference path) is timed by ``benchmarks/encoder_call.py``.
+mean per epoch. With ``--epochs 2`` or more the table adds the *steady* rate: the epochs after
+the first alone (their times from the run's ``progress.csv``), what a long run sees once setup
+and the first call of each TorchScript trace are paid. The split buckets are the loop's own
+timers, eval at that cadence; ``other`` is the rest of the wall time (env and encoder setup,
+logs, checkpoint). Every repeat's measurements go to ``loop.json`` beside the report. One
+batched encoder call alone (module forward vs the inference path) is timed by
+``benchmarks/encoder_call.py``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime
 import json
 import os
@@ -104,7 +109,22 @@ def _worker(spec: dict) -> dict:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {"wall": wall, "env_steps": result.env_steps, "timings": timings,
+            "steady": _steady(work / "run" / "progress.csv", spec["steps_per_epoch"],
+                              cfg.eval_every),
             "peak_rss_mib": peak / 1024, "children_peak_rss_mib": children / 1024}
+
+
+def _steady(progress: Path, epoch_steps: int, eval_every: int) -> dict | None:
+    """Env steps and wall seconds of the epochs after the first (from the run's progress.csv),
+    eval at the long run's cadence: what a long run sees once one-time costs are paid (setup,
+    and the first calls of each TorchScript trace, ~0.15-0.3 s each); None for one epoch."""
+    with progress.open() as f:
+        later = list(csv.DictReader(f))[1:]
+    if not later:
+        return None
+    wall = sum(epoch_steps / float(row["charts/steps_per_s"])
+               - float(row["time/eval"]) * (1 - 1 / eval_every) for row in later)
+    return {"env_steps": epoch_steps * len(later), "wall": wall}
 
 
 def _run(spec: dict) -> dict:
@@ -119,13 +139,14 @@ def _fmt_range(values: list[float]) -> str:
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}–{max(values):,.0f})"
 
 
-def _rate(run: dict) -> float:
-    return run["env_steps"] / run["wall"]
+def _rate(run: dict, steady: bool = False) -> float:
+    part = run["steady"] if steady else run
+    return part["env_steps"] / part["wall"]
 
 
-def _ratios(runs: list[dict], base: list[dict]) -> list[float]:
+def _ratios(runs: list[dict], base: list[dict], steady: bool = False) -> list[float]:
     """Each repeat's env-steps/s over the base variant's in the same repeat (side by side)."""
-    return [_rate(a) / _rate(b) for a, b in zip(runs, base, strict=True)]
+    return [_rate(a, steady) / _rate(b, steady) for a, b in zip(runs, base, strict=True)]
 
 
 def _fmt_ratio(ratios: list[float]) -> str:
@@ -134,6 +155,11 @@ def _fmt_ratio(ratios: list[float]) -> str:
 
 def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     command = "python benchmarks/loop.py" + (" --quick" if args.quick else "")
+    if args.epochs != 1:
+        command += f" --epochs {args.epochs}"
+    if args.repeats != 3 and not args.quick:
+        command += f" --repeats {args.repeats}"
+    steady = args.epochs > 1
     if set(args.variants) != set(VARIANTS):
         command += " --variants " + " ".join(args.variants)
     lines = [
@@ -162,10 +188,18 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
         f"Target: ≥ {TARGET:,} env-steps/s on PointGoal (issue #5); peer: OmniSafe 0.5 CRPO "
         "~226 env-steps/s on Safety-Gymnasium PointGoal1 (DESIGN.md, measured earlier, not in "
         "this run).", "",
-        "| env | variant | env-steps/s | vs mcrpo | " + " | ".join(BUCKETS)
-        + " | peak RSS MiB (+ workers) |",
-        "|---" * (5 + len(BUCKETS)) + "|",
     ]
+    if steady:
+        lines += ["steady = the same for the epochs after the first (each epoch's time from the "
+                  "run's progress.csv, eval at the same cadence): what a long run such as the "
+                  "study's 50 epochs sees, once the setup and the first calls of each "
+                  "TorchScript trace (~0.15–0.3 s each, `TracedCalls`) are paid. The split is of "
+                  "the whole call.", ""]
+    rates = ["env-steps/s", "vs mcrpo"] + (["steady env-steps/s", "steady vs mcrpo"]
+                                           if steady else [])
+    lines += ["| env | variant | " + " | ".join(rates + list(BUCKETS))
+              + " | peak RSS MiB (+ workers) |",
+              "|---" * (3 + len(rates) + len(BUCKETS)) + "|"]
     for env in ENVS:
         base = results[env]["mcrpo"]
         for variant, runs in results[env].items():
@@ -174,18 +208,23 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
             rss = max(r["peak_rss_mib"] for r in runs)
             kids = max(r["children_peak_rss_mib"] for r in runs)
             rss_text = f"{rss:.0f}" + (f" (+{kids:.0f} children)" if kids > 1 else "")
-            lines.append(f"| {env} | {variant} | {_fmt_range([_rate(r) for r in runs])} | "
-                         f"{_fmt_ratio(_ratios(runs, base))} | " + " | ".join(split)
+            cells = [_fmt_range([_rate(r) for r in runs]), _fmt_ratio(_ratios(runs, base))]
+            if steady:
+                cells += [_fmt_range([_rate(r, True) for r in runs]),
+                          _fmt_ratio(_ratios(runs, base, True))]
+            lines.append(f"| {env} | {variant} | " + " | ".join(cells + split)
                          + f" | {rss_text} |")
     lines.append("")
     for env in ENVS:
         for variant in ("costar", "costar-2layer", "costar-wide"):
             if variant not in results[env]:
                 continue
-            ratio = statistics.median(_ratios(results[env][variant], results[env]["mcrpo"]))
-            lines.append(f"- {env}: {variant} at {ratio:.2f}x MCRPO's env-steps/s (median of "
-                         f"the repeats' side-by-side ratios; target ≥ 0.8x: "
-                         f"{'met' if ratio >= 0.8 else 'NOT met'}).")
+            for kind in ("whole call", "steady") if steady else ("whole call",):
+                ratio = statistics.median(_ratios(results[env][variant], results[env]["mcrpo"],
+                                                  kind == "steady"))
+                lines.append(f"- {env}: {variant} at {ratio:.2f}x MCRPO's env-steps/s, {kind} "
+                             f"(median of the repeats' side-by-side ratios; target ≥ 0.8x: "
+                             f"{'met' if ratio >= 0.8 else 'NOT met'}).")
     for env in ENVS:
         if {"costar", "costar-paper"} <= set(results[env]):
             slower = 1 - statistics.median(_ratios(results[env]["costar"],
@@ -235,6 +274,8 @@ def main() -> None:
     report = _report(args, results, (load_before, os.getloadavg()[0]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report + hand_written(args.out))  # the notes written by hand stay
+    # every repeat's measurements, so runs can be pooled or re-read later
+    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
     print(report)
 
 
