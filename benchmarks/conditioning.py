@@ -85,13 +85,15 @@ VARIANTS = {"ours": [],
             "ours-wide": WIDE,
             "ours-2layer": ["--layers", "2", *WIDE],
             "ours-recent": ["--labels", "recent"],
-            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE]}
+            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE],
+            "ours-tau": ["--tokens", "invariant-tau"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, width 32)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64)",
                  "ours-wide": "ours, width 64",
                  "ours-2layer": "ours, 2 layers, width 64",
                  "ours-recent": "ours, labels by the last k/4 steps",
-                 "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps"}
+                 "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps",
+                 "ours-tau": "ours, plus Fourier features of τ in the token"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

@@ -11,7 +11,7 @@ from typing import Any
 
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
-TOKENS = ("paper", "invariant")  # token layouts, see tokens.py
+TOKENS = ("paper", "invariant", "invariant-tau")  # token layouts, see tokens.py
 LABELS = ("task", "constraint", "recent")  # contrastive labels; windows.py uses these
 
 
@@ -61,7 +61,8 @@ class EncoderConfig:
     tokens: str = _field(
         "invariant",
         "token features derived from the raw transition: 'invariant' (world-frame hazard lidar "
-        "on Goal envs, speed-by-cost histogram on Velocity envs) or 'paper' (raw concat)",
+        "on Goal envs, speed-by-cost histogram on Velocity envs), 'invariant-tau' (the same "
+        "plus Fourier features of tau; a variant) or 'paper' (raw concat)",
         choices=TOKENS,
     )
 

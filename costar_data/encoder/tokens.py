@@ -35,6 +35,12 @@ Layouts (``EncoderConfig.tokens``):
 
   The last two columns stay (c, τ): the safe residual block E2 reads them.
 
+* ``invariant-tau`` — ``invariant`` plus Fourier features of τ, sin and cos of 2π τ / P for the
+  periods ``TAU_PERIODS`` (1 to 32), before (c, τ): in a column normalised over the store, a τ
+  gap of 0.2 (the train suite draws 20.2 and 20.4) is ~0.07 standard deviations, and almost
+  every held-out task confusion of the ``invariant`` encoders on the train suite is such a pair
+  (benchmarks/results/conditioning.md); at period 1 the same gap is 72° of phase. A variant.
+
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
 """
@@ -49,7 +55,7 @@ import torch
 from costar_data.encoder.features import token_dim
 from costar_data.tasks import GOAL_ENVS
 
-TOKEN_LAYOUTS = ("paper", "invariant")
+TOKEN_LAYOUTS = ("paper", "invariant", "invariant-tau")
 DEFAULT_TOKENS = "invariant"
 
 # Observation sizes of the envs, for an encoder built without naming its env.
@@ -70,6 +76,7 @@ VELOCITY_COLUMNS = {"SwimmerVelocity": (3,), "HumanoidVelocity": (22, 23)}
 BASE_LIMITS = {"SwimmerVelocity": 0.2282, "HumanoidVelocity": 1.4149}
 SPEED_BIN = 0.125  # histogram bin width, in base limits
 SPEED_BINS = 13  # bins [0, .125), ..., [1.375, 1.5), [1.5, ∞) (below 0 joins the first)
+TAU_PERIODS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # of τ's Fourier features (``invariant-tau``)
 
 
 def infer_env(obs_dim: int) -> str | None:
@@ -119,6 +126,13 @@ def pair_distance_histogram(bins: torch.Tensor) -> torch.Tensor:
     return counts.reshape(*lead, PAIR_BINS)
 
 
+def tau_fourier(tau: torch.Tensor) -> torch.Tensor:
+    """τ ``[...]`` → ``[..., 2·len(TAU_PERIODS)]``: sin and cos of 2π τ / P per period P."""
+    angle = tau[..., None] * torch.tensor([2 * math.pi / p for p in TAU_PERIODS],
+                                          dtype=tau.dtype, device=tau.device)
+    return torch.cat([torch.sin(angle), torch.cos(angle)], dim=-1)
+
+
 def _speed_histogram(rho: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
     """``[..., 1 + 2·SPEED_BINS]``: ρ, one-hot(ρ bin)·c and one-hot(ρ bin)·(1 − c)."""
     index = torch.clamp(torch.floor(rho / SPEED_BIN), 0, SPEED_BINS - 1).long()
@@ -150,7 +164,7 @@ class TokenLayout:
         if kind not in TOKEN_LAYOUTS:
             raise ValueError(f"tokens = {kind!r}: expected one of {', '.join(TOKEN_LAYOUTS)}")
         env = env or infer_env(obs_dim)
-        if kind == "invariant":
+        if kind.startswith("invariant"):
             if env is None or env not in ENV_OBS_DIMS:
                 raise ValueError(
                     f"tokens = 'invariant': no known env has obs_dim {obs_dim} (known: "
@@ -170,14 +184,15 @@ class TokenLayout:
 
     @property
     def _speed(self) -> bool:
-        return self.kind == "invariant" and self.env in VELOCITY_COLUMNS
+        return self.kind.startswith("invariant") and self.env in VELOCITY_COLUMNS
 
     @property
     def dim(self) -> int:
         """Width of a derived token."""
         if self.kind == "paper":
             return self.raw_dim
-        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else PAIR_BINS)
+        tau = 2 * len(TAU_PERIODS) if self.kind == "invariant-tau" else 0
+        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else PAIR_BINS) + tau
 
     def describe(self) -> dict[str, object]:
         """What a checkpoint records, and what ``load`` compares against its own build."""
@@ -203,13 +218,20 @@ class TokenLayout:
             out = raw.clone()
             for side, columns in enumerate(hazards):
                 out[..., columns] = world[side]
-            pairs = pair_distance_histogram(raw[..., hazards[1]])
-            return torch.cat([out[..., :-2], pairs, raw[..., -2:]], dim=-1)
+            body, extra = out[..., :-2], pair_distance_histogram(raw[..., hazards[1]])
+        else:
+            body, extra = raw[..., :-2], self._speed_features(raw)
+        if self.kind == "invariant-tau":
+            extra = torch.cat([extra, tau_fourier(raw[..., -1])], dim=-1)
+        return torch.cat([body, extra, raw[..., -2:]], dim=-1)
+
+    def _speed_features(self, raw: torch.Tensor) -> torch.Tensor:
+        """Velocity envs: ρ and its histogram split by cost (see the module docstring)."""
+        next_start = self.obs_dim + self.act_dim + 1
         columns = VELOCITY_COLUMNS[str(self.env)]
         now = raw[..., list(columns)]
         after = raw[..., [next_start + c for c in columns]]
         speed = (now + after) / 2
         velocity = speed[..., 0] if len(columns) == 1 else torch.linalg.vector_norm(speed, dim=-1)
         rho = velocity / BASE_LIMITS[str(self.env)]
-        extra = _speed_histogram(rho, raw[..., -2])
-        return torch.cat([raw[..., :-2], extra, raw[..., -2:]], dim=-1)
+        return _speed_histogram(rho, raw[..., -2])

@@ -15,7 +15,9 @@ from costar_data.encoder.tokens import (
     HAZARD_LIDAR,
     MAGNETOMETER,
     PAIR_BINS,
+    TAU_PERIODS,
     TokenLayout,
+    tau_fourier,
 )
 
 BIN = 2 * math.pi / 16
@@ -121,6 +123,24 @@ def test_velocity_features_show_the_limit_that_the_cost_reads():
     limit_bin = int(0.5 / 0.125)  # half@0: costs start at 0.5 base limits
     assert costly[:limit_bin - 1].sum() <= 0.05 * costly.sum()
     assert free[limit_bin + 1:].sum() <= 0.05 * free.sum()
+
+
+@pytest.mark.parametrize(("env_name", "obs_dim"), [("PointGoal", 44), ("SwimmerVelocity", 8)])
+def test_invariant_tau_adds_fourier_features_that_separate_close_thresholds(env_name, obs_dim):
+    # The train suite draws τ 20.2 and 20.4; a normalised τ column barely tells them apart.
+    invariant = TokenLayout.build("invariant", env_name, obs_dim, 2)
+    with_tau = TokenLayout.build("invariant-tau", env_name, obs_dim, 2)
+    assert with_tau.dim == invariant.dim + 2 * len(TAU_PERIODS)
+    rng = np.random.default_rng(0)
+    raw = torch.as_tensor(rng.uniform(0, 1, (2, invariant.raw_dim)), dtype=torch.float32)
+    raw[:, -1] = torch.tensor([20.2, 20.4])
+    base, derived = invariant.derive(raw), with_tau.derive(raw)
+    torch.testing.assert_close(derived[:, :-2 - 2 * len(TAU_PERIODS)], base[:, :-2])
+    torch.testing.assert_close(derived[:, -2:], raw[:, -2:])  # (c, τ) stay last, for E2
+    fourier = derived[:, -2 - 2 * len(TAU_PERIODS):-2]
+    torch.testing.assert_close(fourier, tau_fourier(raw[:, -1]))
+    gap = torch.linalg.vector_norm(fourier[0] - fourier[1])
+    assert gap > 5 * abs(float(raw[0, -1] - raw[1, -1]))  # 0.2 apart in τ, > 1 apart here
 
 
 @pytest.mark.parametrize("env_name", list(ENV_OBS_DIMS))
