@@ -37,8 +37,8 @@ Layouts (``EncoderConfig.tokens``):
 
 * ``invariant-tau`` — ``invariant`` plus Fourier features of τ, sin and cos of 2π τ / P for the
   periods ``TAU_PERIODS`` (1 to 32), before (c, τ): in a column normalised over the store, a τ
-  gap of 0.2 (the train suite draws 20.2 and 20.4) is ~0.07 standard deviations, and almost
-  every held-out task confusion of the ``invariant`` encoders on the train suite is such a pair
+  gap of 0.2 (the train suite draws 20.2 and 20.4) is ~0.07 standard deviations, and most
+  held-out task confusions of the ``invariant`` encoders on the train suite are that pair
   (benchmarks/results/conditioning.md); at period 1 the same gap is 72° of phase. A variant.
 
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
