@@ -167,13 +167,13 @@ class TokenLayout:
         if kind.startswith("invariant"):
             if env is None or env not in ENV_OBS_DIMS:
                 raise ValueError(
-                    f"tokens = 'invariant': no known env has obs_dim {obs_dim} (known: "
+                    f"tokens = {kind!r}: no known env has obs_dim {obs_dim} (known: "
                     + ", ".join(f"{e} {d}" for e, d in ENV_OBS_DIMS.items())
                     + "); name the env or use tokens = 'paper'"
                 )
             if obs_dim != ENV_OBS_DIMS[env]:
                 raise ValueError(
-                    f"tokens = 'invariant': {env} observations have {ENV_OBS_DIMS[env]} values, "
+                    f"tokens = {kind!r}: {env} observations have {ENV_OBS_DIMS[env]} values, "
                     f"got obs_dim {obs_dim}"
                 )
         return cls(kind, env, obs_dim, act_dim)
