@@ -22,6 +22,8 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
 - ``costar-wide``: the default with the wider transformer it had until 2026-12-17 (width 64,
   4 heads, feed-forward 128): what the width costs; its probe accuracy and switch latency are
   in conditioning.md (``ours-wide``);
+- ``costar-tau``: the default with the ``invariant-tau`` token layout (Fourier features of τ
+  added): what those features cost the online loop;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -68,13 +70,15 @@ VARIANTS = {
     "costar-2layer": {"algo": "costar", "vector": "sync"},
     "costar-paper": {"algo": "costar", "vector": "sync"},
     "costar-wide": {"algo": "costar", "vector": "sync"},
+    "costar-tau": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
 ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
             "costar-paper": {"tokens": "paper"},
-            "costar-wide": {"width": 64, "heads": 4, "ff_width": 128}}
+            "costar-wide": {"width": 64, "heads": 4, "ff_width": 128},
+            "costar-tau": {"tokens": "invariant-tau"}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -225,13 +229,15 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                 lines.append(f"- {env}: {variant} at {ratio:.2f}x MCRPO's env-steps/s, {kind} "
                              f"(median of the repeats' side-by-side ratios; target ≥ 0.8x: "
                              f"{'met' if ratio >= 0.8 else 'NOT met'}).")
+    features = (("costar", "costar-paper", "the invariant token features", "the paper's tokens"),
+                ("costar-tau", "costar", "the Fourier features of τ", "the invariant tokens"))
     for env in ENVS:
-        if {"costar", "costar-paper"} <= set(results[env]):
-            slower = 1 - statistics.median(_ratios(results[env]["costar"],
-                                                   results[env]["costar-paper"]))
-            lines.append(f"- {env}: the invariant token features cost {slower:+.1%} of the "
-                         f"loop's env-steps/s against the paper's tokens (negative: faster; "
-                         f"budget 10 %: {'met' if slower <= 0.1 else 'NOT met'}).")
+        for variant, base, what, against in features:
+            if {variant, base} <= set(results[env]):
+                slower = 1 - statistics.median(_ratios(results[env][variant], results[env][base]))
+                lines.append(f"- {env}: {what} cost {slower:+.1%} of the loop's env-steps/s "
+                             f"against {against} (negative: faster; budget 10 %: "
+                             f"{'met' if slower <= 0.1 else 'NOT met'}).")
     lines += ["", "`--z-lag 1` gains only where a second core is free while the envs step: "
               "compare the load averages above (a 1-min load of 2 or more on these 2 cores "
               "means the other core was busy)."]
