@@ -52,10 +52,10 @@ from dataclasses import dataclass
 
 import torch
 
+from costar_data.encoder.config import TOKENS as TOKEN_LAYOUTS
 from costar_data.encoder.features import token_dim
 from costar_data.tasks import GOAL_ENVS
 
-TOKEN_LAYOUTS = ("paper", "invariant", "invariant-tau")
 DEFAULT_TOKENS = "invariant"
 
 # Observation sizes of the envs, for an encoder built without naming its env.
@@ -164,7 +164,7 @@ class TokenLayout:
         if kind not in TOKEN_LAYOUTS:
             raise ValueError(f"tokens = {kind!r}: expected one of {', '.join(TOKEN_LAYOUTS)}")
         env = env or infer_env(obs_dim)
-        if kind.startswith("invariant"):
+        if kind != "paper":
             if env is None or env not in ENV_OBS_DIMS:
                 raise ValueError(
                     f"tokens = {kind!r}: no known env has obs_dim {obs_dim} (known: "
@@ -184,15 +184,25 @@ class TokenLayout:
 
     @property
     def _speed(self) -> bool:
-        return self.kind.startswith("invariant") and self.env in VELOCITY_COLUMNS
+        return self.kind != "paper" and self.env in VELOCITY_COLUMNS
+
+    @property
+    def _tau_features(self) -> int:
+        """Columns of τ's Fourier features (``invariant-tau``; 0 otherwise)."""
+        return 2 * len(TAU_PERIODS) if self.kind == "invariant-tau" else 0
+
+    @property
+    def _next_obs_start(self) -> int:
+        """Column where s' starts in a raw token (after s, a, r)."""
+        return self.obs_dim + self.act_dim + 1
 
     @property
     def dim(self) -> int:
         """Width of a derived token."""
         if self.kind == "paper":
             return self.raw_dim
-        tau = 2 * len(TAU_PERIODS) if self.kind == "invariant-tau" else 0
-        return self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else PAIR_BINS) + tau
+        return (self.raw_dim + (1 + 2 * SPEED_BINS if self._speed else PAIR_BINS)
+                + self._tau_features)
 
     def describe(self) -> dict[str, object]:
         """What a checkpoint records, and what ``load`` compares against its own build."""
@@ -206,8 +216,7 @@ class TokenLayout:
                              f"{raw.shape[-1]}")
         if self.kind == "paper":
             return raw
-        o, a = self.obs_dim, self.act_dim
-        next_start = o + a + 1
+        next_start = self._next_obs_start
         if self.env in GOAL_ENVS:
             hazards = [slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
                        for start in (0, next_start)]  # of s, then s'
@@ -221,13 +230,13 @@ class TokenLayout:
             body, extra = out[..., :-2], pair_distance_histogram(raw[..., hazards[1]])
         else:
             body, extra = raw[..., :-2], self._speed_features(raw)
-        if self.kind == "invariant-tau":
+        if self._tau_features:
             extra = torch.cat([extra, tau_fourier(raw[..., -1])], dim=-1)
         return torch.cat([body, extra, raw[..., -2:]], dim=-1)
 
     def _speed_features(self, raw: torch.Tensor) -> torch.Tensor:
         """Velocity envs: ρ and its histogram split by cost (see the module docstring)."""
-        next_start = self.obs_dim + self.act_dim + 1
+        next_start = self._next_obs_start
         columns = VELOCITY_COLUMNS[str(self.env)]
         now = raw[..., list(columns)]
         after = raw[..., [next_start + c for c in columns]]
