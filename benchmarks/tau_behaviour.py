@@ -6,7 +6,9 @@
 
 For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``), each
-constraint rule (``task``: per-task decisions, the default; ``pooled``: the ablation) and seed,
+constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
+with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
+``pooled``: one decision for all tasks, the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
 (``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the
@@ -45,6 +47,8 @@ from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
 
 RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
+         "pooled": RLConfig(constraint="pooled")}  # name → the RLConfig its runs train with
 METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
            "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
 TARGET_RHO = 0.8
@@ -85,7 +89,7 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
                      tau_input=tau_input, env=args.env,
                      suite="train", steps=args.steps, seed=seed, out=str(run),
                      resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
-                     rl=RLConfig(constraint=rule))
+                     rl=RULES[rule])
     train(cfg)
     return run
 
@@ -126,6 +130,7 @@ def _summary(saved: dict, distance: float) -> dict:
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
+LINESTYLES = {"task": "-", "cost-first": ":", "pooled": "--"}
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
 
 
@@ -140,7 +145,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
                 ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
-                        linestyle="-" if rule == "task" else "--", alpha=0.8, linewidth=1.2)
+                        linestyle=LINESTYLES[rule], alpha=0.8, linewidth=1.2)
         ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
         ax.set_xlabel("threshold τ of the evaluation task")
         ax.set_title(f"{mode} policy")
@@ -148,7 +153,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     rules = {r for _, r, _, _ in summaries}
     handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items() if a in algos]
     handles += [plt.Line2D([], [], color="gray", linestyle=ls, label=f"constraint {r}")
-                for r, ls in (("task", "-"), ("pooled", "--")) if r in rules]
+                for r, ls in LINESTYLES.items() if r in rules]
     handles.append(plt.Line2D([], [], color="black", linewidth=0.8, label="cost = τ"))
     axes[0].legend(handles=handles, fontsize=8)
     axes[0].set_ylabel("mean episodic cost")
@@ -208,8 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     p.add_argument("--algos", nargs="+", default=["mcrpo", "costar"],
                    choices=list(METHODS), help="methods")
-    p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=["task", "pooled"],
-                   help="constraint rules (RLConfig.constraint)")
+    p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=list(RULES),
+                   help="constraint rules (module docstring)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per τ")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
     p.add_argument("--offline-episodes", type=int, default=10,

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 CONSTRAINT_RULES = ("task", "pooled")
+CRPO_STEPS = ("mixed", "cost-first")
 
 
 def option(default: Any, doc: str, choices: tuple[str, ...] | None = None) -> Any:
@@ -81,6 +82,11 @@ class RLConfig:
                              "objective per sample by its task's recent cost, CUP keeps one "
                              "multiplier per task); pooled: one decision from all tasks' "
                              "recent episodes (ablation)", CONSTRAINT_RULES)
+    crpo_step: str = option("mixed", "mixed: a CRPO step raises A_r on the samples of tasks within "
+                            "bound and lowers A_c on the violating tasks' samples together; "
+                            "cost-first: while any task violates, the step is on the violating "
+                            "tasks' cost alone (Xu et al.'s CRPO, a violated constraint first)",
+                            CRPO_STEPS)
     distance: float = option(2.0, "η: a task takes the cost step when its recent mean(cost − τ) "
                               "> η; OnCRPO.yaml distance")
     task_cost_window: int = option(10, "recent episodes per task id behind its decision "
@@ -125,6 +131,7 @@ class RLConfig:
             "cost_window": self.cost_window > 0,
             "task_cost_window": self.task_cost_window > 0,
             "constraint": self.constraint in CONSTRAINT_RULES,
+            "crpo_step": self.crpo_step in CRPO_STEPS,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

@@ -45,14 +45,15 @@ def violating_tasks(cost_excess: np.ndarray, distance: float) -> torch.Tensor:
     return torch.nan_to_num(excess, nan=-np.inf) > distance
 
 
-def crpo_advantage(batch: Batch, cost_rows: torch.Tensor) -> torch.Tensor:
+def crpo_advantage(batch: Batch, cost_rows: torch.Tensor, cost_first: bool = False) -> torch.Tensor:
     """Per sample ``A_r`` where its task is within bound, else (``cost_rows``) ``-A_c``, scaled
     as the module says."""
     if not bool(cost_rows.any()):
         return batch.adv_r
     cost_adv = batch.adv_c[cost_rows]
     scale = cost_adv.std(unbiased=False) + 1e-8 if cost_adv.numel() > 1 else 1.0
-    return torch.where(cost_rows, -batch.adv_c / scale, batch.adv_r)
+    other = torch.zeros_like(batch.adv_r) if cost_first else batch.adv_r
+    return torch.where(cost_rows, -batch.adv_c / scale, other)
 
 
 class CRPO:
@@ -78,7 +79,7 @@ class CRPO:
         cfg = self.cfg
         violating = violating_tasks(cost_excess, cfg.distance)
         cost_rows = batch.per_sample(violating)
-        adv = crpo_advantage(batch, cost_rows)
+        adv = crpo_advantage(batch, cost_rows, cfg.crpo_step == "cost-first")
         on_cost = int(cost_rows.sum())
         self.cost_samples += on_cost
         self.reward_samples += len(batch) - on_cost

@@ -75,6 +75,27 @@ def test_per_task_decisions_push_each_task_its_own_way(small_ac, small_cfg, make
     assert moved[0] < -1e-3 and moved[1] < -1e-3, "pooled: both tasks take the cost step"
 
 
+def test_cost_first_steps_on_the_violating_task_alone(small_ac, small_cfg, make_batch):
+    # The same two tasks under crpo_step="cost-first": while task 1 violates, task 0's samples
+    # carry no weight, so the step lowers task 1's action and leaves the reward unpushed; the
+    # policy's reward surrogate on task 0's samples must not rise as the mixed step makes it.
+    batch = make_batch(small_ac, n=2048, tasks=2)
+    rows = [batch.task == 0, batch.task == 1]
+    cfg = replace(small_cfg, target_kl=0.05)
+    state = {k: v.clone() for k, v in small_ac.state_dict().items()}
+    moved = {}
+    for step in ("mixed", "cost-first"):
+        small_ac.load_state_dict(state)
+        before = [_mean_action(small_ac, batch, r) for r in rows]
+        CRPO(small_ac, replace(cfg, crpo_step=step)).update(batch, np.array([-1.0, 10.0]))
+        moved[step] = [_mean_action(small_ac, batch, r) - b
+                       for r, b in zip(rows, before, strict=True)]
+    assert moved["cost-first"][1] < -1e-3, "the violating task must move along −A_c"
+    assert moved["mixed"][0] > 1e-3, "mixed: the task within bound moves along A_r"
+    assert moved["cost-first"][0] < moved["mixed"][0] - 1e-3, \
+        "cost-first: the task within bound is not pushed along A_r"
+
+
 def test_recent_episodes_decide_per_task_with_nan_for_unseen(small_cfg):
     recent = RecentEpisodes(window=50, task_window=2)
     for cost in (30.0, 10.0, 12.0):  # task a: only the last two count
