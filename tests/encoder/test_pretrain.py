@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import csv
 import hashlib
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium
 import numpy as np
 import pytest
 
+from costar_data.collect.collector import collect_all
+from costar_data.collect.recipe import Recipe
 from costar_data.encoder import (
     EncoderConfig,
     PretrainConfig,
@@ -82,3 +85,29 @@ def test_multi_suite_tasks_are_separated_above_chance(
     # window's far more often than the ~0.25 a random guess among 8 would.
     assert 0.5 * final.windows < final.ambiguous < final.windows
     assert final.accuracy_compatible >= 0.45  # 0.54-0.58 over seeds 0-2
+
+
+@pytest.fixture(scope="module")
+def close_tau_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two tasks 0.2 apart in τ (the train suite's confusable pair) and one at the top of its
+    range, so that the normalised τ column spans 20–30 as it does on the train suite."""
+    root = tmp_path_factory.mktemp("close-tau-store")
+    tasks = ("PointGoal:A>B@500:tau=20.2", "PointGoal:A>B@500:tau=20.4",
+             "PointGoal:A>B@500:tau=29.8")
+    collect_all(Recipe(env="PointGoal", workers=1, store=str(root), tasks=tasks, episodes=3),
+                progress=False)
+    return root
+
+
+def test_invariant_tau_tells_thresholds_0_2_apart_where_the_plain_token_cannot(
+    close_tau_store: Path, small_config: EncoderConfig, tmp_path: Path
+) -> None:
+    # τ 20.2 vs 20.4 are most of the default token's train-suite confusions (conditioning.md).
+    # The same pretraining, once per layout: only the τ Fourier features make them separable.
+    # Pretraining seeds 0-2: invariant 0.73 / 0.66 / 0.71, invariant-tau 1.00 / 1.00 / 0.99.
+    accuracy = {}
+    for tokens in ("invariant", "invariant-tau"):
+        model = replace(small_config, tokens=tokens)
+        accuracy[tokens] = _pretrain(close_tau_store, tmp_path / tokens, model).final.accuracy
+    assert accuracy["invariant-tau"] >= 0.9, accuracy
+    assert accuracy["invariant-tau"] >= accuracy["invariant"] + 0.2, accuracy
