@@ -217,7 +217,8 @@ def probe(args: argparse.Namespace) -> None:
                 kept = {key: metrics.get(key) for key in
                         ("heldout_accuracy", "heldout_mi_bound", "heldout_log_n",
                          "heldout_label_accuracy", "heldout_label_mi_bound",
-                         "heldout_label_log_n", "elapsed_s")}
+                         "heldout_label_log_n", "elapsed_s", "heldout_errors",
+                         "heldout_confusions")}
                 rows = _record(raw, f"train/{variant}/{seed}",
                                {"variant": variant, "seed": seed, **kept})
     _write_probe(args, rows)
@@ -236,6 +237,23 @@ def _header(command: str) -> list[str]:
             f"{platform.python_version()}, torch {torch.__version__}, {os.cpu_count()} cores "
             f"shared with other work (1-min load {load1:.2f} at the end); "
             f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC.", ""]
+
+
+def _top_confusion(picked: list[dict[str, Any]]) -> str:
+    """The task pair (either direction) with most held-out errors over the seeds, from the
+    pretraining metrics' top confusions; '-' for records made before those were kept."""
+    if any(r.get("heldout_confusions") is None for r in picked):
+        return "-"
+    pairs: dict[tuple[str, ...], int] = {}
+    for row in (c for r in picked for c in r["heldout_confusions"]):
+        pair = tuple(sorted((row["true"], row["predicted"])))
+        pairs[pair] = pairs.get(pair, 0) + row["windows"]
+    errors = sum(r["heldout_errors"] for r in picked)
+    if not pairs:
+        return f"none (0 of {errors})"
+    pair = max(pairs, key=pairs.__getitem__)
+    names = " ↔ ".join(task.rsplit(":", 1)[-1] for task in pair)
+    return f"{names}: {pairs[pair]} of {errors}"
 
 
 def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
@@ -271,8 +289,9 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
     if any(key.startswith("train/") for key in rows):
         lines += ["", "## Train suite (PointGoal, 8 τ, A>B@500): the pretraining run's held-out "
                   "metrics", "", "| variant | task accuracy | MI bound / log N (tasks) | "
-                  "constraint-label accuracy | MI bound / log N (labels) |",
-                  "|---|---:|---:|---:|---:|"]
+                  "constraint-label accuracy | MI bound / log N (labels) | most confused "
+                  "pair (its windows of all errors, all seeds) |",
+                  "|---|---:|---:|---:|---:|---|"]
         for variant in shown:
             picked = [rows[key] for key in rows if key.startswith(f"train/{variant}/")]
             if not picked:
@@ -286,6 +305,7 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
                                 for r in picked], 2)]
             else:
                 cells += ["-", "-"]
+            cells.append(_top_confusion(picked))
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
     RESULTS.write_text("\n".join(lines) + "\n" + hand_written(RESULTS))
     print(f"wrote {RESULTS}")

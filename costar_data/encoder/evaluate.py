@@ -90,6 +90,17 @@ class EvalResult:
     label_log_n: float = math.nan  # log n_labels
 
 
+def confusions(result: EvalResult, task_ids: list[str], top: int = 5) -> list[dict[str, object]]:
+    """The most frequent (true task, predicted task) errors among the held-out windows, as
+    ``{"true", "predicted", "windows"}`` rows, most frequent first: which tasks z mixes up."""
+    wrong = result.predicted != result.task
+    pairs, counts = np.unique(np.stack([result.task[wrong], result.predicted[wrong]], axis=1),
+                              axis=0, return_counts=True)
+    order = np.argsort(-counts, kind="stable")[:top]
+    return [{"true": task_ids[int(pairs[i, 0])], "predicted": task_ids[int(pairs[i, 1])],
+             "windows": int(counts[i])} for i in order]
+
+
 def encode_batch(model: SafeTaskEncoder, windows: WindowBatch) -> torch.Tensor:
     """z of normalised windows ``[W, k, F]`` in chunks, without gradients."""
     with torch.no_grad():

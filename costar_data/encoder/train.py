@@ -23,7 +23,7 @@ from costar_data.encoder.checkpoint import save_checkpoint
 from costar_data.encoder.config import EncoderConfig, PretrainConfig
 from costar_data.encoder.data import open_store, store_fingerprint, store_sampler
 from costar_data.encoder.errors import EncoderDataError
-from costar_data.encoder.evaluate import EvalResult, EvalSet, evaluate
+from costar_data.encoder.evaluate import EvalResult, EvalSet, confusions, evaluate
 from costar_data.encoder.infonce import info_nce
 from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.encoder.report import plot_curves, plot_projection, write_metrics
@@ -103,6 +103,8 @@ def _final_metrics(final: EvalResult, config: PretrainConfig, sampler: WindowSam
         "ambiguous_windows": final.ambiguous,
         "heldout_accuracy_unambiguous": final.accuracy_unambiguous,
         "heldout_accuracy_compatible": final.accuracy_compatible,
+        "heldout_errors": int((final.predicted != final.task).sum()),
+        "heldout_confusions": confusions(final, sampler.task_ids),
         "labels": config.labels, "n_labels": sampler.n_labels,
         "heldout_label_accuracy": final.label_accuracy,
         "heldout_label_mi_bound": final.label_mi_bound, "heldout_label_log_n": final.label_log_n,

@@ -105,9 +105,18 @@ def test_invariant_tau_tells_thresholds_0_2_apart_where_the_plain_token_cannot(
     # τ 20.2 vs 20.4 are most of the default token's train-suite confusions (conditioning.md).
     # The same pretraining, once per layout: only the τ Fourier features make them separable.
     # Pretraining seeds 0-2: invariant 0.73 / 0.66 / 0.71, invariant-tau 1.00 / 1.00 / 0.99.
-    accuracy = {}
+    accuracy, metrics = {}, {}
     for tokens in ("invariant", "invariant-tau"):
         model = replace(small_config, tokens=tokens)
-        accuracy[tokens] = _pretrain(close_tau_store, tmp_path / tokens, model).final.accuracy
+        result = _pretrain(close_tau_store, tmp_path / tokens, model)
+        accuracy[tokens] = result.final.accuracy
+        metrics[tokens] = load(result.checkpoint).metadata["metrics"]
     assert accuracy["invariant-tau"] >= 0.9, accuracy
     assert accuracy["invariant-tau"] >= accuracy["invariant"] + 0.2, accuracy
+    # the plain token's errors: the close pair, as the checkpoint's confusion list says
+    plain = metrics["invariant"]
+    assert plain["heldout_errors"] == round((1 - accuracy["invariant"]) * plain["heldout_windows"])
+    worst = plain["heldout_confusions"][0]
+    assert {worst["true"], worst["predicted"]} == {"PointGoal:A>B@500:tau=20.2",
+                                                   "PointGoal:A>B@500:tau=20.4"}
+    assert sum(row["windows"] for row in plain["heldout_confusions"]) <= plain["heldout_errors"]
