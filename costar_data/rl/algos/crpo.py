@@ -8,8 +8,11 @@ on τ (through its input, τ or z) can satisfy every task. A task with no finish
 takes the reward objective, as OmniSafe ``OnCRPO``'s first epoch does (``Jc`` is 0 there). With
 one task this is OmniSafe's switch (``Jc <= cost_limit + distance`` → reward); the ``pooled``
 ablation (``RLConfig.constraint``) feeds every task the mean excess over all tasks, which is the
-rule a single pooled switch gives. Critics are fitted by MSE after the policy step, as in
-OmniSafe's ``NaturalPG._update``.
+rule a single pooled switch gives. ``RLConfig.crpo_step="cost-first"`` is the other ablation:
+while any task violates, the step is on the violating tasks' cost alone (Xu et al.'s order, a
+violated constraint before the reward), because in the mixed step the satisfied tasks' dense
+reward gradient can carry the violating tasks along (``docs/ARCHITECTURE.md``). Critics are
+fitted by MSE after the policy step, as in OmniSafe's ``NaturalPG._update``.
 
 Scales: ``A_r`` is standardised and ``A_c`` only centred (OmniSafe's buffer). A step on one
 objective alone is invariant to the advantage's scale (the step is normalised to the KL limit,
@@ -47,7 +50,7 @@ def violating_tasks(cost_excess: np.ndarray, distance: float) -> torch.Tensor:
 
 def crpo_advantage(batch: Batch, cost_rows: torch.Tensor, cost_first: bool = False) -> torch.Tensor:
     """Per sample ``A_r`` where its task is within bound, else (``cost_rows``) ``-A_c``, scaled
-    as the module says."""
+    as the module says; with ``cost_first``, 0 instead of ``A_r`` while any sample is a cost row."""
     if not bool(cost_rows.any()):
         return batch.adv_r
     cost_adv = batch.adv_c[cost_rows]
@@ -79,10 +82,11 @@ class CRPO:
         cfg = self.cfg
         violating = violating_tasks(cost_excess, cfg.distance)
         cost_rows = batch.per_sample(violating)
-        adv = crpo_advantage(batch, cost_rows, cfg.crpo_step == "cost-first")
+        cost_first = cfg.crpo_step == "cost-first"
+        adv = crpo_advantage(batch, cost_rows, cost_first)
         on_cost = int(cost_rows.sum())
         self.cost_samples += on_cost
-        self.reward_samples += len(batch) - on_cost
+        self.reward_samples += 0 if cost_first and on_cost else len(batch) - on_cost
         step = natural_gradient_step(
             self.ac.actor, batch.x, lambda: surrogate_loss(self.ac.actor, batch, adv),
             cfg.target_kl, cfg.cg_iters, cfg.cg_damping,

@@ -87,7 +87,10 @@ def test_cost_first_steps_on_the_violating_task_alone(small_ac, small_cfg, make_
     for step in ("mixed", "cost-first"):
         small_ac.load_state_dict(state)
         before = [_mean_action(small_ac, batch, r) for r in rows]
-        CRPO(small_ac, replace(cfg, crpo_step=step)).update(batch, np.array([-1.0, 10.0]))
+        algo = CRPO(small_ac, replace(cfg, crpo_step=step))
+        algo.update(batch, np.array([-1.0, 10.0]))
+        counted = (algo.reward_samples, algo.cost_samples)
+        assert counted == ((1024, 1024) if step == "mixed" else (0, 1024)), counted
         moved[step] = [_mean_action(small_ac, batch, r) - b
                        for r, b in zip(rows, before, strict=True)]
     assert moved["cost-first"][1] < -1e-3, "the violating task must move along −A_c"
