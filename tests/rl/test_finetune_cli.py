@@ -72,8 +72,11 @@ def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):
     out = tmp_path / "run"
     argv = ["--store", str(tmp_path / "store"), "--out", str(out), "--algo", "mcrpo",
             "--steps", "40000", *SMALL]
+    # SIGINT back to its default in the child: a shell's background job (`pytest &`) starts with
+    # it ignored, and Python then leaves it ignored, so the Ctrl-C under test would never arrive
     proc = subprocess.Popen([sys.executable, "-m", "costar_data.rl.cli", *argv],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for _ in range(1200):  # until the first epoch's checkpoint is there (or it died)
             if (out / "checkpoint.pt").exists() or proc.poll() is not None:
