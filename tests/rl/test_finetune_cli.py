@@ -68,6 +68,16 @@ def test_a_finished_run_is_reused_and_a_different_one_refused(tmp_path, capsys):
     assert "--resume" in err
 
 
+def test_a_resume_that_changes_rl_settings_says_so_in_one_line(tmp_path, capsys):
+    args = ["--store", tmp_path / "store", "--out", tmp_path / "run", "--algo", "mcrpo", *SMALL]
+    assert _run(capsys, *args, "--steps", "400")[0] == 0
+    code, _, err = _run(capsys, *args, "--steps", "800", "--resume")  # more steps: no notice
+    assert code == 0 and "differ" not in err
+    code, _, err = _run(capsys, *args, "--steps", "1200", "--resume", "--crpo-step", "cost-first")
+    (notice,) = [line for line in err.splitlines() if "differ" in line]
+    assert code == 0 and notice.endswith("rl.crpo_step: 'mixed' → 'cost-first'"), err
+
+
 def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):
     out = tmp_path / "run"
     argv = ["--store", str(tmp_path / "store"), "--out", str(out), "--algo", "mcrpo",
