@@ -131,23 +131,23 @@ def preflight(cfg: LoopConfig) -> str | None:
                 else f"stopped at {state['env_steps']} of {cfg.steps} env steps")
         raise RunCheckpointError(f"{ckpt}: a run is already there ({what}); pass --resume to "
                                  f"continue it or choose another --out")
-    changed = _changed(saved, wanted)
+    changed = _changed(saved, wanted, differ)
     if changed:  # allowed (the loop refuses the settings a resume cannot change), never silent
         print(f"{PROG}: resuming {ckpt} with settings that differ from its own: "
               f"{'; '.join(changed)}", file=sys.stderr)
     return None
 
 
-def _changed(saved: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
-    """'name: saved → wanted' per setting a resume changes, RL hyperparameters one by one;
-    ``steps`` is left out, since extending a run is what a resume with more steps is for."""
+def _changed(saved: dict[str, Any], wanted: dict[str, Any], differ: list[str]) -> list[str]:
+    """'name: saved → wanted' per setting in ``differ``, RL hyperparameters one by one; ``steps``
+    is left out, since extending a run is what a resume with more steps is for."""
     out = []
-    for key in sorted(wanted.keys() | saved.keys()):
+    for key in differ:
         before, after = saved.get(key), wanted.get(key)
         if key == "rl" and isinstance(before, dict) and isinstance(after, dict):
             out += [f"rl.{k}: {before.get(k)!r} → {after.get(k)!r}"
                     for k in sorted(after.keys() | before.keys()) if before.get(k) != after.get(k)]
-        elif key != "steps" and before != after:
+        elif key != "steps":
             out.append(f"{key}: {before!r} → {after!r}")
     return out
 
