@@ -104,7 +104,8 @@ def test_invariant_tau_tells_thresholds_0_2_apart_where_the_plain_token_cannot(
 ) -> None:
     # τ 20.2 vs 20.4 are most of the default token's train-suite confusions (conditioning.md).
     # The same pretraining, once per layout: only the τ Fourier features make them separable.
-    # Pretraining seeds 0-2, by hand: invariant 0.73 / 0.66 / 0.71, invariant-tau 1.00 / 1.00 / 0.99.
+    # Pretraining seeds 0-2, by hand: invariant 0.73 / 0.66 / 0.71,
+    # invariant-tau 1.00 / 1.00 / 0.99.
     accuracy, metrics = {}, {}
     for tokens in ("invariant", "invariant-tau"):
         model = replace(small_config, tokens=tokens)
