@@ -47,8 +47,9 @@ from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
 
 RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+# name → the RLConfig its runs train with
 RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
-         "pooled": RLConfig(constraint="pooled")}  # name → the RLConfig its runs train with
+         "lagrangian": RLConfig(crpo_step="lagrangian"), "pooled": RLConfig(constraint="pooled")}
 METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
            "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
 TARGET_RHO = 0.8
@@ -130,7 +131,7 @@ def _summary(saved: dict, distance: float) -> dict:
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
-LINESTYLES = {"task": "-", "cost-first": ":", "pooled": "--"}
+LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pooled": "--"}
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 CONSTRAINT_RULES = ("task", "pooled")
-CRPO_STEPS = ("mixed", "cost-first")
+CRPO_STEPS = ("mixed", "cost-first", "lagrangian")
 
 
 def option(default: Any, doc: str, choices: tuple[str, ...] | None = None) -> Any:
@@ -85,13 +85,19 @@ class RLConfig:
     crpo_step: str = option("mixed", "mixed: a CRPO step raises A_r on the samples of tasks within "
                             "bound and lowers A_c on the violating tasks' samples together; "
                             "cost-first: while any task violates, the step is on the violating "
-                            "tasks' cost alone (Xu et al.'s CRPO, a violated constraint first)",
-                            CRPO_STEPS)
+                            "tasks' cost alone (Xu et al.'s CRPO, a violated constraint first); "
+                            "lagrangian: every sample on A_r − λ_task·A_c, one multiplier per "
+                            "task (TRPO-Lagrangian per task; crpo_lambda_*)", CRPO_STEPS)
     distance: float = option(2.0, "η: a task takes the cost step when its recent mean(cost − τ) "
                               "> η; OnCRPO.yaml distance")
     task_cost_window: int = option(10, "recent episodes per task id behind its decision "
                                    "(constraint=task; ~4 epochs of one task's episodes with 8 "
                                    "tasks, 16 envs, 20k steps per epoch)")
+    crpo_lambda_lr: float = option(0.1, "crpo_step=lagrangian: Adam learning rate of each task's "
+                                   "multiplier (OmniSafe TRPOLag uses 0.035 over 500 epochs; a "
+                                   "1M-step run here has 50)")
+    crpo_lambda_init: float = option(0.001, "crpo_step=lagrangian: initial multiplier; "
+                                     "TRPOLag.yaml lagrangian_multiplier_init")
     cost_window: int = option(50, "recent episodes of all tasks behind the pooled decision "
                               "(constraint=pooled); OmniSafe's Metrics/EpCost window_length")
 
@@ -132,6 +138,8 @@ class RLConfig:
             "task_cost_window": self.task_cost_window > 0,
             "constraint": self.constraint in CONSTRAINT_RULES,
             "crpo_step": self.crpo_step in CRPO_STEPS,
+            "crpo_lambda_lr": self.crpo_lambda_lr > 0,
+            "crpo_lambda_init": self.crpo_lambda_init >= 0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

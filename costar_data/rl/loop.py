@@ -220,7 +220,7 @@ def train(cfg: LoopConfig) -> RunResult:
     total_epochs = max(1, math.ceil(cfg.steps / epoch_steps))
     ac = ActorCritic(obs_dim, context.dim, act_dim, cfg.rl)
     algo: CRPO | CUP = (CUP(ac, cfg.rl, total_epochs, len(tasks), cfg.seed)
-                        if cfg.algo == "mcup" else CRPO(ac, cfg.rl, cfg.seed))
+                        if cfg.algo == "mcup" else CRPO(ac, cfg.rl, cfg.seed, len(tasks)))
     recent = RecentEpisodes(cfg.rl.cost_window, cfg.rl.task_cost_window)
     task_ids = [t.id for t in tasks]
 

@@ -11,13 +11,19 @@ ablation (``RLConfig.constraint``) feeds every task the mean excess over all tas
 rule a single pooled switch gives. ``RLConfig.crpo_step="cost-first"`` is the other ablation:
 while any task violates, the step is on the violating tasks' cost alone (Xu et al.'s order, a
 violated constraint before the reward), because in the mixed step the satisfied tasks' dense
-reward gradient can carry the violating tasks along (``docs/ARCHITECTURE.md``). Critics are
-fitted by MSE after the policy step, as in OmniSafe's ``NaturalPG._update``.
+reward gradient can carry the violating tasks along (``docs/ARCHITECTURE.md``).
+``crpo_step="lagrangian"`` replaces the switch by a weight: every sample steps on
+``(A_r − λ_k·A_c) / (1 + λ_k)`` with one multiplier per task, raised while the task's recent
+cost exceeds its τ and lowered while it is below (OmniSafe ``TRPOLag``, per task), so no task
+pushes reward alone while another pays for it, and a task near its τ keeps the weight on cost
+that held it there. Critics are fitted by MSE after the policy step, as in OmniSafe's
+``NaturalPG._update``.
 
 Scales: ``A_r`` is standardised and ``A_c`` only centred (OmniSafe's buffer). A step on one
 objective alone is invariant to the advantage's scale (the step is normalised to the KL limit,
-the line search compares signs); when samples mix both, ``-A_c`` is divided by its standard
-deviation over the cost samples so that neither objective outweighs the other by its units.
+the line search compares signs); when samples mix both, ``A_c`` is divided by its standard
+deviation (over the cost samples, or over the batch for the Lagrangian weight) so that neither
+objective outweighs the other by its units.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import numpy as np
 import torch
 
 from costar_data.rl.algos.batch import Batch
+from costar_data.rl.algos.cup import Lagrange
 from costar_data.rl.algos.natural_gradient import natural_gradient_step
 from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics
 from costar_data.rl.config import RLConfig
@@ -59,11 +66,21 @@ def crpo_advantage(batch: Batch, cost_rows: torch.Tensor, cost_first: bool = Fal
     return torch.where(cost_rows, -batch.adv_c / scale, other)
 
 
+def lagrangian_advantage(batch: Batch, multipliers: torch.Tensor) -> torch.Tensor:
+    """Per sample ``(A_r − λ·A_c/std(A_c)) / (1 + λ)`` with its task's multiplier λ."""
+    lam = batch.per_sample(multipliers)
+    cost_adv = batch.adv_c / (batch.adv_c.std(unbiased=False) + 1e-8)
+    return (batch.adv_r - lam * cost_adv) / (1.0 + lam)
+
+
 class CRPO:
     """CRPO update on an ``ActorCritic``; the loop calls ``update`` once per epoch."""
 
-    def __init__(self, ac: ActorCritic, cfg: RLConfig, seed: int = 0) -> None:
+    def __init__(self, ac: ActorCritic, cfg: RLConfig, seed: int = 0, num_tasks: int = 1) -> None:
         self.ac, self.cfg = ac, cfg
+        # crpo_step="lagrangian": one multiplier per task, unbounded as TRPOLag's
+        self.lagrange = (Lagrange(cfg.crpo_lambda_init, cfg.crpo_lambda_lr, float("inf"), num_tasks)
+                         if cfg.crpo_step == "lagrangian" else None)
         self.critic_opt = critic_optimizer(ac, cfg.critic_lr, cfg.critic_norm_coef)
         self.generator = torch.Generator().manual_seed(seed)
         # samples stepped on reward / on cost, summed over epochs (OmniSafe's Misc/RewUpdate and
@@ -83,10 +100,14 @@ class CRPO:
         violating = violating_tasks(cost_excess, cfg.distance)
         cost_rows = batch.per_sample(violating)
         cost_first = cfg.crpo_step == "cost-first"
-        adv = crpo_advantage(batch, cost_rows, cost_first)
         on_cost = int(cost_rows.sum())
-        self.cost_samples += on_cost
-        self.reward_samples += 0 if cost_first and on_cost else len(batch) - on_cost
+        if self.lagrange is not None:
+            self.lagrange.update(cost_excess)
+            adv = lagrangian_advantage(batch, self.lagrange.multiplier.detach())
+        else:
+            adv = crpo_advantage(batch, cost_rows, cost_first)
+            self.cost_samples += on_cost
+            self.reward_samples += 0 if cost_first and on_cost else len(batch) - on_cost
         step = natural_gradient_step(
             self.ac.actor, batch.x, lambda: surrogate_loss(self.ac.actor, batch, adv),
             cfg.target_kl, cfg.cg_iters, cfg.cg_damping,
@@ -105,14 +126,25 @@ class CRPO:
             "charts/backtracks": float(step.backtracks),
             "charts/policy_std": float(self.ac.actor.log_std.exp().mean().item()),
         })
+        if self.lagrange is not None:
+            stats["charts/lagrange_multiplier"] = float(self.lagrange.values.mean())
+            stats["charts/lagrange_multiplier_max"] = float(self.lagrange.values.max())
         return stats
 
     def state_dict(self) -> dict[str, Any]:
-        return {"critic_opt": self.critic_opt.state_dict(),
-                "generator": self.generator.get_state(),
-                "reward_samples": self.reward_samples, "cost_samples": self.cost_samples}
+        state = {"critic_opt": self.critic_opt.state_dict(),
+                 "generator": self.generator.get_state(),
+                 "reward_samples": self.reward_samples, "cost_samples": self.cost_samples}
+        if self.lagrange is not None:
+            state["lagrange"] = self.lagrange.state_dict()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if self.lagrange is not None:
+            if "lagrange" not in state:
+                raise ValueError("CRPO state: no Lagrange multipliers (the checkpoint was trained "
+                                 "with another crpo_step)")
+            self.lagrange.load_state_dict(state["lagrange"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.generator.set_state(state["generator"])
         self.reward_samples, self.cost_samples = state["reward_samples"], state["cost_samples"]

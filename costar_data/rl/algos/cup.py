@@ -63,6 +63,19 @@ class Lagrange:
         with torch.no_grad():
             self.multiplier.clamp_(0.0, self.upper_bound)
 
+    def state_dict(self) -> dict[str, Any]:
+        return {"multiplier": self.multiplier.detach().clone(),
+                "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        saved = state["multiplier"]
+        if saved.shape != self.multiplier.shape:
+            raise ValueError(f"saved state: {saved.numel()} Lagrange multiplier(s), this run has "
+                             f"{self.multiplier.numel()} tasks")
+        with torch.no_grad():
+            self.multiplier.copy_(saved)
+        self.optimizer.load_state_dict(state["optimizer"])
+
 
 class CUP:
     """CUP update on an ``ActorCritic``; the loop calls ``update`` once per epoch.
@@ -178,19 +191,14 @@ class CUP:
         }
 
     def state_dict(self) -> dict[str, Any]:
+        lagrange = self.lagrange.state_dict()
         return {"optimizer": self.optimizer.state_dict(),
-                "lagrange": self.lagrange.multiplier.detach().clone(),
-                "lagrange_opt": self.lagrange.optimizer.state_dict(),
+                "lagrange": lagrange["multiplier"], "lagrange_opt": lagrange["optimizer"],
                 "generator": self.generator.get_state(), "epoch": self.epoch}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
-        saved = state["lagrange"]
-        if saved.shape != self.lagrange.multiplier.shape:
-            raise ValueError(f"CUP state: {saved.numel()} Lagrange multiplier(s), this run has "
-                             f"{self.lagrange.multiplier.numel()} tasks")
-        with torch.no_grad():
-            self.lagrange.multiplier.copy_(saved)
-        self.lagrange.optimizer.load_state_dict(state["lagrange_opt"])
+        self.lagrange.load_state_dict({"multiplier": state["lagrange"],
+                                       "optimizer": state["lagrange_opt"]})
         self.generator.set_state(state["generator"])
         self.epoch = state["epoch"]

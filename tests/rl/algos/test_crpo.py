@@ -99,6 +99,37 @@ def test_cost_first_steps_on_the_violating_task_alone(small_ac, small_cfg, make_
         "cost-first: the task within bound is not pushed along A_r"
 
 
+def test_lagrangian_step_weighs_each_task_by_its_own_multiplier(small_ac, small_cfg, make_batch):
+    # crpo_step="lagrangian": task 1 violates and task 0 does not, so their multipliers move
+    # apart; with λ_0 = 0 and λ_1 = 5 one step raises task 0's action (A_r alone) and lowers task
+    # 1's (A_r − 5·A_c, cost first), which no single multiplier for both tasks could do.
+    batch = make_batch(small_ac, n=2048, tasks=2)
+    rows = [batch.task == 0, batch.task == 1]
+    cfg = replace(small_cfg, crpo_step="lagrangian", target_kl=0.05, crpo_lambda_init=1.0)
+    algo = CRPO(small_ac, cfg, num_tasks=2)
+    for _ in range(3):
+        algo.lagrange.update(np.array([-1.0, 10.0]))
+    low, high = algo.lagrange.values
+    assert low < 1.0 < high, (low, high)
+
+    with torch.no_grad():
+        algo.lagrange.multiplier.copy_(torch.tensor([0.0, 5.0]))
+    before = [_mean_action(small_ac, batch, r) for r in rows]
+    stats = algo.update(batch, np.array([np.nan, np.nan]))  # no evidence: multipliers stay
+    after = [_mean_action(small_ac, batch, r) for r in rows]
+    assert stats["charts/lagrange_multiplier_max"] == 5.0
+    assert after[0] > before[0] + 1e-3, "λ = 0: the task moves along A_r"
+    assert after[1] < before[1] - 1e-3, "λ = 5: the task moves along −A_c"
+
+    other = CRPO(small_ac, cfg, num_tasks=2)
+    other.load_state_dict(algo.state_dict())
+    assert other.lagrange.values.tolist() == [0.0, 5.0]
+    with pytest.raises(ValueError, match="Lagrange multipliers"):
+        other.load_state_dict(CRPO(small_ac, small_cfg).state_dict())
+    with pytest.raises(ValueError, match=r"2 Lagrange multiplier\(s\), this run has 3 tasks"):
+        CRPO(small_ac, cfg, num_tasks=3).load_state_dict(algo.state_dict())
+
+
 def test_recent_episodes_decide_per_task_with_nan_for_unseen(small_cfg):
     recent = RecentEpisodes(window=50, task_window=2)
     for cost in (30.0, 10.0, 12.0):  # task a: only the last two count
