@@ -113,6 +113,8 @@ def preflight(cfg: LoopConfig) -> str | None:
         return None
     state = load_checkpoint(ckpt)
     saved = {k: v for k, v in state["config"].items() if k not in _HOW_IT_RUNS}
+    if isinstance(saved.get("rl"), dict):  # fields added since it was saved read as defaults
+        saved["rl"] = RLConfig.from_dict(saved["rl"]).to_dict()
     wanted = {k: v for k, v in cfg.to_dict().items() if k not in _HOW_IT_RUNS}
     differ = [k for k in sorted(wanted.keys() | saved.keys()) if saved.get(k) != wanted.get(k)]
     if not differ and state["env_steps"] >= cfg.steps:

@@ -12,6 +12,7 @@ import time
 import pytest
 
 from costar_data.rl.cli import main
+from costar_data.rl.run.checkpoint import load_checkpoint, save_checkpoint
 
 SMALL = ["--envs", "2", "--no-progress", "--max-episode-steps", "50", "--steps-per-epoch", "400",
          "--update-iters", "1", "--hidden-sizes", "16"]
@@ -66,6 +67,15 @@ def test_a_finished_run_is_reused_and_a_different_one_refused(tmp_path, capsys):
     code, _, err = _run(capsys, *args[:-len(SMALL)], *SMALL[:-2], "--hidden-sizes", "8")
     assert code == 1 and "a run is already there (settings differ: rl)" in err
     assert "--resume" in err
+
+    # a run saved before an RL field existed (here the crpo_lambda_* ones) is still this run:
+    # the missing fields read as their defaults
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    for name in ("crpo_lambda_lr", "crpo_lambda_init", "crpo_step"):
+        del state["config"]["rl"][name]
+    save_checkpoint(tmp_path / "run", {k: v for k, v in state.items() if k != "format"})
+    code, out, err = _run(capsys, *args)
+    assert code == 0 and err == "" and "nothing to do" in out, err
 
 
 def test_a_resume_that_changes_rl_settings_says_so_in_one_line(tmp_path, capsys):
