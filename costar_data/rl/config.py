@@ -93,9 +93,10 @@ class RLConfig:
     task_cost_window: int = option(10, "recent episodes per task id behind its decision "
                                    "(constraint=task; ~4 epochs of one task's episodes with 8 "
                                    "tasks, 16 envs, 20k steps per epoch)")
-    crpo_lambda_lr: float = option(0.1, "crpo_step=lagrangian: Adam learning rate of each task's "
-                                   "multiplier (OmniSafe TRPOLag uses 0.035 over 500 epochs; a "
-                                   "1M-step run here has 50)")
+    crpo_lambda_lr: float = option(0.35, "crpo_step=lagrangian: Adam learning rate of each "
+                                   "task's multiplier: TRPOLag.yaml's 0.035 × 10, as a 1M-step run "
+                                   "here has 50 epochs where OmniSafe's 10M have 500 (PointGoal "
+                                   "pilot: 0.1 rose too slowly, 1.0 overshot)")
     crpo_lambda_init: float = option(0.001, "crpo_step=lagrangian: initial multiplier; "
                                      "TRPOLag.yaml lagrangian_multiplier_init")
     cost_window: int = option(50, "recent episodes of all tasks behind the pooled decision "
