@@ -8,7 +8,8 @@ For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen 
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
-``pooled``: one decision for all tasks, the ablation) and seed,
+``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pooled``: one
+decision for all tasks, the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
 (``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the

@@ -84,7 +84,8 @@ class CRPO:
         self.critic_opt = critic_optimizer(ac, cfg.critic_lr, cfg.critic_norm_coef)
         self.generator = torch.Generator().manual_seed(seed)
         # samples stepped on reward / on cost, summed over epochs (OmniSafe's Misc/RewUpdate and
-        # Misc/CostUpdate count epochs; with per-task decisions an epoch holds both)
+        # Misc/CostUpdate count epochs; with per-task decisions an epoch holds both; under
+        # crpo_step="lagrangian" every sample weighs both and neither counter moves)
         self.reward_samples = 0
         self.cost_samples = 0
 
