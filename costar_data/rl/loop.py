@@ -231,7 +231,11 @@ def train(cfg: LoopConfig) -> RunResult:
         state = load_checkpoint(out / CHECKPOINT_NAME)
         _check_resumable(state["config"], cfg, out / CHECKPOINT_NAME)
         ac.load_state_dict(state["policy"])
-        algo.load_state_dict(state["algo"])
+        try:  # e.g. another task count, or Lagrange multipliers missing for crpo_step=lagrangian
+            algo.load_state_dict(state["algo"])
+        except ValueError as error:
+            raise RunCheckpointError(f"{out / CHECKPOINT_NAME}: {error}; resume with the same "
+                                     f"settings") from None
         if finetuner is not None:
             finetuner.load_state_dict(state["finetuner"])
             context.refresh()

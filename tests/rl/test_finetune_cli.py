@@ -86,6 +86,9 @@ def test_a_resume_that_changes_rl_settings_says_so_in_one_line(tmp_path, capsys)
     code, _, err = _run(capsys, *args, "--steps", "1200", "--resume", "--crpo-step", "cost-first")
     (notice,) = [line for line in err.splitlines() if "differ" in line]
     assert code == 0 and notice.endswith("rl.crpo_step: 'mixed' → 'cost-first'"), err
+    code, _, err = _run(capsys, *args, "--steps", "1600", "--resume", "--crpo-step", "lagrangian")
+    last = err.splitlines()[-1]  # a checkpoint without multipliers cannot go on as lagrangian
+    assert code == 1 and "checkpoint.pt: CRPO state: no Lagrange multipliers" in last, err
 
 
 def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from costar_data.rl.algos.batch import Batch
-from costar_data.rl.algos.cup import Lagrange
+from costar_data.rl.algos.lagrange import Lagrange
 from costar_data.rl.algos.natural_gradient import natural_gradient_step
 from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics
 from costar_data.rl.config import RLConfig

@@ -9,7 +9,8 @@ import pytest
 import torch
 from torch.distributions import Normal
 
-from costar_data.rl.algos.cup import CUP, Lagrange
+from costar_data.rl.algos.cup import CUP
+from costar_data.rl.algos.lagrange import Lagrange
 
 
 def test_multiplier_rises_under_violation_and_is_clamped():

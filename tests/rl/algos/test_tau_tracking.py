@@ -41,13 +41,12 @@ def _expected_cost(ac: ActorCritic, taus: tuple[float, ...]) -> np.ndarray:
     return _cost(mean).numpy()
 
 
-def _train(rule: str, step: str = "mixed", epochs: int = 80, per_task: int = 256,
-           **overrides: float) -> ActorCritic:
+def _train(rule: str, epochs: int = 80, per_task: int = 256) -> ActorCritic:
     cfg = RLConfig(hidden_sizes=(32, 32), update_iters=1, batch_size=512, constraint=rule,
-                   crpo_step=step, distance=ETA, target_kl=0.05, **overrides)
+                   distance=ETA, target_kl=0.05)
     torch.manual_seed(0)
     ac = ActorCritic(obs_dim=1, context_dim=1, act_dim=1, cfg=cfg)
-    algo = CRPO(ac, cfg, num_tasks=len(TRAIN_TAUS))
+    algo = CRPO(ac, cfg)
     recent = RecentEpisodes(cfg.cost_window, cfg.task_cost_window)
     ids = [f"tau={tau:g}" for tau in TRAIN_TAUS]
     gen = torch.Generator().manual_seed(0)
