@@ -8,7 +8,8 @@ For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen 
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
-``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pooled``: one
+``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
+the same with PID-controlled multipliers; ``pooled``: one
 decision for all tasks, the ablation) and seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
@@ -50,7 +51,9 @@ RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
 # name → the RLConfig its runs train with
 RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
-         "lagrangian": RLConfig(crpo_step="lagrangian"), "pooled": RLConfig(constraint="pooled")}
+         "lagrangian": RLConfig(crpo_step="lagrangian"),
+         "pid-lagrangian": RLConfig(crpo_step="pid-lagrangian"),
+         "pooled": RLConfig(constraint="pooled")}
 METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
            "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
 TARGET_RHO = 0.8
@@ -132,7 +135,8 @@ def _summary(saved: dict, distance: float) -> dict:
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
-LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pooled": "--"}
+LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pid-lagrangian": (0, (5, 1)),
+              "pooled": "--"}
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
 
 

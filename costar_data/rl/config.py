@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 CONSTRAINT_RULES = ("task", "pooled")
-CRPO_STEPS = ("mixed", "cost-first", "lagrangian")
+CRPO_STEPS = ("mixed", "cost-first", "lagrangian", "pid-lagrangian")
 
 
 def option(default: Any, doc: str, choices: tuple[str, ...] | None = None) -> Any:
@@ -87,7 +87,9 @@ class RLConfig:
                             "cost-first: while any task violates, the step is on the violating "
                             "tasks' cost alone (Xu et al.'s CRPO, a violated constraint first); "
                             "lagrangian: every sample on A_r − λ_task·A_c, one multiplier per "
-                            "task (TRPO-Lagrangian per task; crpo_lambda_*)", CRPO_STEPS)
+                            "task (TRPO-Lagrangian per task; crpo_lambda_*); pid-lagrangian: the "
+                            "same step with each multiplier set by a PID controller on its "
+                            "task's excess (TRPO-PID-Lagrangian per task; crpo_pid_*)", CRPO_STEPS)
     distance: float = option(2.0, "η: a task takes the cost step when its recent mean(cost − τ) "
                               "> η; OnCRPO.yaml distance")
     task_cost_window: int = option(10, "recent episodes per task id behind its decision "
@@ -98,7 +100,20 @@ class RLConfig:
                                    "here has 50 epochs where OmniSafe's 10M have 500 (PointGoal "
                                    "pilot: 0.1 rose too slowly, 1.0 overshot)")
     crpo_lambda_init: float = option(0.001, "crpo_step=lagrangian: initial multiplier; "
-                                     "TRPOLag.yaml lagrangian_multiplier_init")
+                                     "TRPOLag.yaml lagrangian_multiplier_init (also the "
+                                     "initial integral of pid-lagrangian)")
+    crpo_pid_kp: float = option(0.1, "crpo_step=pid-lagrangian: gain on the EMA of the task's "
+                                "excess (cost − τ); TRPOPID.yaml pid_kp")
+    crpo_pid_ki: float = option(0.01, "crpo_step=pid-lagrangian: integral gain, the "
+                                "multiplier's growth per epoch per unit of excess; "
+                                "TRPOPID.yaml pid_ki")
+    crpo_pid_kd: float = option(0.01, "crpo_step=pid-lagrangian: gain on the rise of the "
+                                "excess's EMA over crpo_pid_d_delay epochs; TRPOPID.yaml pid_kd")
+    crpo_pid_d_delay: int = option(10, "crpo_step=pid-lagrangian: epochs behind the derivative "
+                                   "term; TRPOPID.yaml pid_d_delay")
+    crpo_pid_ema_alpha: float = option(0.95, "crpo_step=pid-lagrangian: EMA factor of the "
+                                       "proportional and derivative terms (0: no smoothing); "
+                                       "TRPOPID.yaml pid_delta_p/d_ema_alpha")
     cost_window: int = option(50, "recent episodes of all tasks behind the pooled decision "
                               "(constraint=pooled); OmniSafe's Metrics/EpCost window_length")
 
@@ -141,6 +156,11 @@ class RLConfig:
             "crpo_step": self.crpo_step in CRPO_STEPS,
             "crpo_lambda_lr": self.crpo_lambda_lr > 0,
             "crpo_lambda_init": self.crpo_lambda_init >= 0,
+            "crpo_pid_kp": self.crpo_pid_kp >= 0,
+            "crpo_pid_ki": self.crpo_pid_ki >= 0,
+            "crpo_pid_kd": self.crpo_pid_kd >= 0,
+            "crpo_pid_d_delay": self.crpo_pid_d_delay > 0,
+            "crpo_pid_ema_alpha": 0.0 <= self.crpo_pid_ema_alpha < 1.0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

@@ -16,8 +16,10 @@ reward gradient can carry the violating tasks along (``docs/ARCHITECTURE.md``).
 ``(A_r − λ_k·A_c) / (1 + λ_k)`` with one multiplier per task, raised while the task's recent
 cost exceeds its τ and lowered while it is below (OmniSafe ``TRPOLag``, per task), so no task
 pushes reward alone while another pays for it, and a task near its τ keeps the weight on cost
-that held it there. Critics are fitted by MSE after the policy step, as in OmniSafe's
-``NaturalPG._update``.
+that held it there. ``crpo_step="pid-lagrangian"`` takes the same step with multipliers from a
+PID controller on each task's excess (OmniSafe ``TRPOPID``, per task), which damps the
+oscillation of the plain multiplier. Critics are fitted by MSE after the policy step, as in
+OmniSafe's ``NaturalPG._update``.
 
 Scales: ``A_r`` is standardised and ``A_c`` only centred (OmniSafe's buffer). A step on one
 objective alone is invariant to the advantage's scale (the step is normalised to the KL limit,
@@ -34,7 +36,7 @@ import numpy as np
 import torch
 
 from costar_data.rl.algos.batch import Batch
-from costar_data.rl.algos.lagrange import Lagrange
+from costar_data.rl.algos.lagrange import Lagrange, PIDLagrange
 from costar_data.rl.algos.natural_gradient import natural_gradient_step
 from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics
 from costar_data.rl.config import RLConfig
@@ -73,14 +75,24 @@ def lagrangian_advantage(batch: Batch, multipliers: torch.Tensor) -> torch.Tenso
     return (batch.adv_r - lam * cost_adv) / (1.0 + lam)
 
 
+def multipliers(cfg: RLConfig, num_tasks: int) -> Lagrange | PIDLagrange | None:
+    """One multiplier per task for the Lagrangian steps (unbounded, as TRPOLag's and TRPOPID's
+    with ``sum_norm``); None for the switching rules."""
+    if cfg.crpo_step == "lagrangian":
+        return Lagrange(cfg.crpo_lambda_init, cfg.crpo_lambda_lr, float("inf"), num_tasks)
+    if cfg.crpo_step == "pid-lagrangian":
+        return PIDLagrange(cfg.crpo_lambda_init, cfg.crpo_pid_kp, cfg.crpo_pid_ki,
+                           cfg.crpo_pid_kd, cfg.crpo_pid_d_delay, cfg.crpo_pid_ema_alpha,
+                           num_tasks)
+    return None
+
+
 class CRPO:
     """CRPO update on an ``ActorCritic``; the loop calls ``update`` once per epoch."""
 
     def __init__(self, ac: ActorCritic, cfg: RLConfig, seed: int = 0, num_tasks: int = 1) -> None:
         self.ac, self.cfg = ac, cfg
-        # crpo_step="lagrangian": one multiplier per task, unbounded as TRPOLag's
-        self.lagrange = (Lagrange(cfg.crpo_lambda_init, cfg.crpo_lambda_lr, float("inf"), num_tasks)
-                         if cfg.crpo_step == "lagrangian" else None)
+        self.lagrange = multipliers(cfg, num_tasks)
         self.critic_opt = critic_optimizer(ac, cfg.critic_lr, cfg.critic_norm_coef)
         self.generator = torch.Generator().manual_seed(seed)
         # samples stepped on reward / on cost, summed over epochs (OmniSafe's Misc/RewUpdate and

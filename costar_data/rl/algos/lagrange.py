@@ -1,8 +1,10 @@
-"""Projected-gradient Lagrange multipliers, one per constraint: CUP's multipliers and CRPO's
-``crpo_step="lagrangian"`` weights (OmniSafe ``common.lagrange.Lagrange``)."""
+"""Lagrange multipliers, one per constraint: projected gradient (CUP's multipliers and CRPO's
+``crpo_step="lagrangian"`` weights, OmniSafe ``common.lagrange.Lagrange``) and PID-controlled
+(CRPO's ``crpo_step="pid-lagrangian"``, OmniSafe ``common.pid_lagrange.PIDLagrangian``)."""
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -45,6 +47,9 @@ class Lagrange:
                 "optimizer": self.optimizer.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "multiplier" not in state:
+            raise ValueError("saved state: PID Lagrange multipliers, this run has plain ones "
+                             "(another crpo_step)")
         saved = state["multiplier"]
         if saved.shape != self.multiplier.shape:
             raise ValueError(f"saved state: {saved.numel()} Lagrange multiplier(s), this run has "
@@ -52,3 +57,70 @@ class Lagrange:
         with torch.no_grad():
             self.multiplier.copy_(saved)
         self.optimizer.load_state_dict(state["optimizer"])
+
+
+class PIDLagrange:
+    """PID-controlled Lagrange multipliers, one per constraint (Stooke, Achiam & Abbeel 2020;
+    OmniSafe ``common.pid_lagrange.PIDLagrangian`` with ``sum_norm``, per task).
+
+    The plain multiplier is an integrator alone; behind the lag of a policy that takes epochs to
+    change its cost it winds up and oscillates (``docs/ARCHITECTURE.md``). Here
+    ``λ = max(0, kp·P + I + kd·D)`` with ``I += ki·excess`` (kept ≥ 0), ``P`` an EMA of the
+    excess and ``D`` the rise of the excess's EMA over the last ``d_delay`` updates (only a
+    rise counts). Fed the excess (cost − τ) rather than the cost, so ``D`` carries no warm-up
+    of τ; with τ fixed per task the two differ only there.
+    """
+
+    def __init__(self, init: float, kp: float, ki: float, kd: float, d_delay: int,
+                 ema_alpha: float, constraints: int = 1) -> None:
+        self.kp, self.ki, self.kd, self.ema_alpha = kp, ki, kd, ema_alpha
+        self.integral = np.full(constraints, float(init))
+        self.delta_p = np.zeros(constraints)
+        self.excess_ema = np.zeros(constraints)
+        # per constraint the excess EMA of up to d_delay updates ago (OmniSafe's cost_ds)
+        self.history = [deque([0.0], maxlen=d_delay) for _ in range(constraints)]
+        self.penalty = np.zeros(constraints)
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.penalty.copy()
+
+    @property
+    def multiplier(self) -> torch.Tensor:
+        return torch.as_tensor(self.penalty, dtype=torch.float32)
+
+    def update(self, cost_excess: np.ndarray) -> None:
+        """One PID step per constraint on its excess; NaN (no evidence yet) leaves it as it is."""
+        excess = np.asarray(cost_excess, np.float64).reshape(-1)
+        if excess.shape != self.integral.shape:
+            raise ValueError(f"PIDLagrange.update: {excess.size} excesses for "
+                             f"{self.integral.size} multipliers")
+        a = self.ema_alpha
+        for k in np.flatnonzero(np.isfinite(excess)):
+            e = excess[k]
+            self.integral[k] = max(0.0, self.integral[k] + self.ki * e)
+            self.delta_p[k] = a * self.delta_p[k] + (1.0 - a) * e
+            self.excess_ema[k] = a * self.excess_ema[k] + (1.0 - a) * e
+            rise = max(0.0, self.excess_ema[k] - self.history[k][0])
+            self.penalty[k] = max(0.0, self.kp * self.delta_p[k] + self.integral[k]
+                                  + self.kd * rise)
+            self.history[k].append(self.excess_ema[k])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"integral": self.integral.copy(), "delta_p": self.delta_p.copy(),
+                "excess_ema": self.excess_ema.copy(), "penalty": self.penalty.copy(),
+                "history": [list(h) for h in self.history]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "integral" not in state:
+            raise ValueError("saved state: plain Lagrange multipliers, this run has PID ones "
+                             "(another crpo_step)")
+        saved = np.asarray(state["integral"])
+        if saved.shape != self.integral.shape:
+            raise ValueError(f"saved state: {saved.size} Lagrange multiplier(s), this run has "
+                             f"{self.integral.size} tasks")
+        for name in ("integral", "delta_p", "excess_ema", "penalty"):
+            setattr(self, name, np.asarray(state[name], np.float64).copy())
+        for h, saved_h in zip(self.history, state["history"], strict=True):
+            h.clear()
+            h.extend(saved_h)
