@@ -168,3 +168,26 @@ def test_state_dict_round_trip(small_ac, small_cfg, make_batch):
     other.load_state_dict(state)
     assert other.cost_samples == 256
     assert torch.equal(other.generator.get_state(), algo.generator.get_state())
+
+
+def test_pid_lagrangian_step_raises_only_the_violating_tasks_multiplier(small_ac, small_cfg,
+                                                                         make_batch):
+    # crpo_step="pid-lagrangian": the same per-sample step, multipliers from each task's PID
+    batch = make_batch(small_ac, n=1024, tasks=2)
+    cfg = replace(small_cfg, crpo_step="pid-lagrangian", crpo_lambda_init=0.0, crpo_pid_ki=0.1)
+    algo = CRPO(small_ac, cfg, num_tasks=2)
+    rows = batch.task == 1
+    before = _mean_action(small_ac, batch, rows)
+    for _ in range(3):
+        stats = algo.update(batch, np.array([-10.0, 30.0]))
+    low, high = algo.lagrange.values
+    assert low == 0.0 and high > 9.0, (low, high)  # ki·30 per epoch, plus P and D
+    assert stats["charts/lagrange_multiplier_max"] == pytest.approx(high)
+    assert _mean_action(small_ac, batch, rows) < before - 1e-3, "task 1 moves along −A_c"
+
+    other = CRPO(small_ac, cfg, num_tasks=2)
+    other.load_state_dict(algo.state_dict())
+    assert np.array_equal(other.lagrange.values, algo.lagrange.values)
+    with pytest.raises(ValueError, match="plain Lagrange multipliers, this run has PID"):
+        other.load_state_dict(CRPO(small_ac, replace(cfg, crpo_step="lagrangian"),
+                                   num_tasks=2).state_dict())
