@@ -91,6 +91,18 @@ def test_a_resume_that_changes_rl_settings_says_so_in_one_line(tmp_path, capsys)
     assert code == 1 and "checkpoint.pt: CRPO state: no Lagrange multipliers" in last, err
 
 
+def test_a_pid_lagrangian_run_resumes_from_its_checkpoint(tmp_path, capsys):
+    args = ["--store", tmp_path / "store", "--out", tmp_path / "run", "--algo", "mcrpo", *SMALL,
+            "--crpo-step", "pid-lagrangian"]
+    assert _run(capsys, *args, "--steps", "400")[0] == 0
+    code, _, err = _run(capsys, *args, "--steps", "800", "--resume")
+    assert code == 0, err  # the PID state came back through a weights-only checkpoint load
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["algo"]["lagrange"]
+    assert state["integral"].shape == (8,) and len(state["history"]) == 8  # the train suite
+    code, _, err = _run(capsys, *args[:-1], "lagrangian", "--steps", "1200", "--resume")
+    assert code == 1 and "checkpoint.pt: saved state: PID Lagrange multipliers" in err, err
+
+
 def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):
     out = tmp_path / "run"
     argv = ["--store", str(tmp_path / "store"), "--out", str(out), "--algo", "mcrpo",

@@ -71,6 +71,8 @@ class PIDLagrange:
     of τ; with τ fixed per task the two differ only there.
     """
 
+    _ARRAYS = ("integral", "delta_p", "excess_ema", "penalty")
+
     def __init__(self, init: float, kp: float, ki: float, kd: float, d_delay: int,
                  ema_alpha: float, constraints: int = 1) -> None:
         self.kp, self.ki, self.kd, self.ema_alpha = kp, ki, kd, ema_alpha
@@ -104,12 +106,12 @@ class PIDLagrange:
             rise = max(0.0, self.excess_ema[k] - self.history[k][0])
             self.penalty[k] = max(0.0, self.kp * self.delta_p[k] + self.integral[k]
                                   + self.kd * rise)
-            self.history[k].append(self.excess_ema[k])
+            self.history[k].append(float(self.excess_ema[k]))
 
     def state_dict(self) -> dict[str, Any]:
-        return {"integral": self.integral.copy(), "delta_p": self.delta_p.copy(),
-                "excess_ema": self.excess_ema.copy(), "penalty": self.penalty.copy(),
-                "history": [list(h) for h in self.history]}
+        # tensors and Python floats: run checkpoints are read with torch.load(weights_only=True)
+        arrays = {name: torch.as_tensor(getattr(self, name)) for name in self._ARRAYS}
+        return {**arrays, "history": [[float(v) for v in h] for h in self.history]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if "integral" not in state:
@@ -119,8 +121,8 @@ class PIDLagrange:
         if saved.shape != self.integral.shape:
             raise ValueError(f"saved state: {saved.size} Lagrange multiplier(s), this run has "
                              f"{self.integral.size} tasks")
-        for name in ("integral", "delta_p", "excess_ema", "penalty"):
+        for name in self._ARRAYS:
             setattr(self, name, np.asarray(state[name], np.float64).copy())
         for h, saved_h in zip(self.history, state["history"], strict=True):
             h.clear()
-            h.extend(saved_h)
+            h.extend(float(v) for v in saved_h)

@@ -14,6 +14,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+import torch
 
 from costar_data.rl.algos.lagrange import Lagrange, PIDLagrange
 from costar_data.rl.config import RLConfig
@@ -49,7 +50,7 @@ def test_pid_multiplier_settles_where_the_plain_one_oscillates():
     assert np.abs(plain[200:] - TAU).max() > eta, "the plant must be one the plain one fails on"
 
 
-def test_pid_multipliers_move_per_task_and_keep_their_state():
+def test_pid_multipliers_move_per_task_and_keep_their_state(tmp_path):
     pid = PIDLagrange(0.0, kp=0.1, ki=0.01, kd=0.01, d_delay=3, ema_alpha=0.5, constraints=3)
     for _ in range(5):
         pid.update(np.array([20.0, -5.0, np.nan]))
@@ -57,7 +58,9 @@ def test_pid_multipliers_move_per_task_and_keep_their_state():
     assert high > 1.0 and low == 0.0 and unseen == 0.0, pid.values
 
     again = PIDLagrange(0.0, kp=0.1, ki=0.01, kd=0.01, d_delay=3, ema_alpha=0.5, constraints=3)
-    again.load_state_dict(pid.state_dict())
+    saved = tmp_path / "state.pt"
+    torch.save(pid.state_dict(), saved)  # run checkpoints are read with weights_only=True
+    again.load_state_dict(torch.load(saved, weights_only=True))
     for m in (pid, again):
         m.update(np.array([30.0, -5.0, 4.0]))
     assert np.array_equal(pid.values, again.values)
