@@ -30,6 +30,7 @@ defaults.
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime
 import json
 import os
@@ -135,6 +136,19 @@ def _summary(saved: dict, distance: float) -> dict:
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
+def training_quarters(run: Path) -> list[dict[str, float]]:
+    """The run's training curve (progress.csv) in 4 equal parts of its epochs: per part the mean
+    return, cost, τ, tasks over τ + η and Lagrange multiplier (NaN under a switching rule), so a
+    result shows whether the constraint held all along or only where the run stopped."""
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns = {"return": "charts/ep_return", "cost": "charts/ep_cost", "tau": "charts/threshold",
+               "violating": "charts/violating_tasks", "lambda": "charts/lagrange_multiplier"}
+    parts = np.array_split(np.arange(len(rows)), 4)
+    return [{name: float(np.mean([float(rows[i].get(col) or "nan") for i in part]))
+             for name, col in columns.items()} for part in parts if len(part)]
+
+
 LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pid-lagrangian": (0, (5, 1)),
               "pooled": "--"}
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
@@ -170,7 +184,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     plt.close(fig)
 
 
-def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -> Path:
+def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
+           command: str) -> Path:
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
@@ -206,7 +221,17 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], command: str) -
             met = sum(s["rho"] >= TARGET_RHO for s in seeds)
             rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
             lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
-    lines += ["", f"![cost against τ]({plot.name})", ""]
+    lines += ["", f"![cost against τ]({plot.name})", "",
+              "Training curves (progress.csv, sampled actions, the training tasks' τ), per "
+              "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of 8 / "
+              "mean Lagrange multiplier (– under a switching rule).", "",
+              "| method | constraint | seed | Q1 | Q2 | Q3 | Q4 |", "|---|---|---|---|---|---|---|"]
+    for (algo, rule, seed), run in sorted(runs.items()):
+        cells = [f"{q['return']:.1f} / {q['cost']:.1f} / {q['tau']:.1f} / {q['violating']:.1f} / "
+                 + ("–" if np.isnan(q["lambda"]) else f"{q['lambda']:.1f}")
+                 for q in training_quarters(run)]
+        lines.append(f"| {algo} | {rule} | {seed} | " + " | ".join(cells) + " |")
+    lines.append("")
     out.write_text("\n".join(lines) + "\n" + hand_written(out))
     return out
 
@@ -242,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     uses_encoder = any(METHODS[a][0] == "costar" for a in args.algos)
     encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
-    summaries = {}
+    summaries, runs = {}, {}
     distance = RLConfig().distance
     for seed in args.seeds:
         for algo in args.algos:
@@ -253,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 run = _train(args, root, algo, rule, seed,
                              encoder if METHODS[algo][0] == "costar" else None)
+                runs[(algo, rule, seed)] = run
                 trained_with = load_checkpoint(run / CHECKPOINT_NAME)["config"].get("encoder")
                 for mode in MODES:
                     summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
@@ -260,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
                     summaries[(algo, rule, seed, mode)]["encoder"] = trained_with
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
-    print(f"wrote {_write(args, summaries, command.strip())}")
+    print(f"wrote {_write(args, summaries, runs, command.strip())}")
     return 0
 
 
