@@ -44,6 +44,7 @@ from costar_data.rl.run.checkpoint import (
     RunCheckpointError,
     discard_unfinished,
     load_checkpoint,
+    lock_run,
     mark_pending,
     save_checkpoint,
 )
@@ -189,6 +190,11 @@ def train(cfg: LoopConfig) -> RunResult:
         import_ray(is_private(cfg.address))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    with lock_run(out):
+        return _train(cfg, out)
+
+
+def _train(cfg: LoopConfig, out: Path) -> RunResult:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
 

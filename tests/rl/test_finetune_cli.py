@@ -3,6 +3,7 @@ in one line with the --resume hint (issue 12, points 2, 8, 9 and 13)."""
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import subprocess
@@ -101,6 +102,21 @@ def test_a_pid_lagrangian_run_resumes_from_its_checkpoint(tmp_path, capsys):
     assert state["integral"].shape == (8,) and len(state["history"]) == 8  # the train suite
     code, _, err = _run(capsys, *args[:-1], "lagrangian", "--steps", "1200", "--resume")
     assert code == 1 and "checkpoint.pt: saved state: PID Lagrange multipliers" in err, err
+
+
+def test_a_second_run_in_a_live_runs_directory_is_refused(tmp_path, capsys):
+    args = ["--store", tmp_path / "store", "--out", tmp_path / "run", "--algo", "mcrpo", *SMALL]
+    assert _run(capsys, *args, "--steps", "400")[0] == 0
+    before = (tmp_path / "run" / "progress.csv").read_bytes()
+    with (tmp_path / "run" / "run.lock").open("ab") as live:  # as a live run holds it
+        fcntl.flock(live, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        code, _, err = _run(capsys, *args, "--steps", "800", "--resume")
+    assert code == 1 and err.strip().endswith(
+        "another costar-finetune is running in this run directory; stop it first or choose "
+        "another --out"), err
+    assert len(err.strip().splitlines()) == 1
+    assert (tmp_path / "run" / "progress.csv").read_bytes() == before
+    assert _run(capsys, *args, "--steps", "800", "--resume")[0] == 0  # released: it goes on
 
 
 def test_ctrl_c_prints_one_line_with_the_resume_hint(tmp_path):

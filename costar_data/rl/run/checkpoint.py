@@ -27,6 +27,7 @@ FORMAT = "costar-run/2"
 LEGACY_FORMAT = "costar-run/1"
 CHECKPOINT_NAME = "checkpoint.pt"
 PENDING_NAME = "pending.json"
+LOCK_NAME = "run.lock"
 
 
 class RunCheckpointError(Exception):
@@ -83,6 +84,27 @@ def mark_pending(out: Path, segments: Sequence[tuple[str | Path, str | Path]]) -
     """Record the segments the current epoch is writing: (final, ``.partial``) path pairs."""
     rows = [{"segment": str(segment), "partial": str(partial)} for segment, partial in segments]
     _atomic_write(out / PENDING_NAME, json.dumps({"segments": rows}).encode())
+
+
+def lock_run(out: Path) -> io.BufferedWriter:
+    """Hold ``out/run.lock`` (an exclusive ``flock``, released when the file closes or the
+    process dies) for as long as a run writes to ``out``.
+
+    Between epochs no segment is pending, so without this a second ``costar-finetune --resume``
+    on the same directory would resume from the same checkpoint beside the live run, and both
+    would append epochs to one progress.csv and store.
+
+    Raises:
+        RunCheckpointError: another live process holds the lock.
+    """
+    handle = (out / LOCK_NAME).open("ab")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise RunCheckpointError(f"{out}: another costar-finetune is running in this run "
+                                 f"directory; stop it first or choose another --out") from None
+    return handle
 
 
 def _remove_unlocked(partial: Path) -> None:
