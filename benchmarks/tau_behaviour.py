@@ -184,8 +184,20 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     plt.close(fig)
 
 
+def _changed_settings(saved_rl: dict, rule: RLConfig) -> str:
+    """The RL settings a run was trained with that its rule's config does not set (a run
+    trained by hand with other flags, then reported here), as ``name=value, …``."""
+    saved = RLConfig.from_dict(saved_rl).to_dict()
+    return ", ".join(f"{k}={saved[k]}" for k, v in rule.to_dict().items() if saved[k] != v)
+
+
+def _exceptions(changed: dict[tuple, str]) -> str:
+    runs = [f"{a} {r} seed {seed}: {c}" for (a, r, seed), c in sorted(changed.items()) if c]
+    return f" except ({'; '.join(runs)})" if runs else ""
+
+
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
-           command: str) -> Path:
+           changed: dict[tuple, str], command: str) -> Path:
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
@@ -198,7 +210,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         f"Run: {now}; machine {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}  ",
         f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
-        f"hyperparameters; evaluation: {args.episodes} episodes per τ on "
+        f"hyperparameters{_exceptions(changed)}; evaluation: {args.episodes} episodes per τ on "
         f"`{DEFAULT_SCHEDULE[args.env]}`, once with the policy's mean action (deterministic, "
         f"`costar-eval`'s default) and once sampling actions (stochastic, `--stochastic`: the "
         f"policy CRPO trains and whose expected cost its constraint is about).  ",
@@ -267,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     uses_encoder = any(METHODS[a][0] == "costar" for a in args.algos)
     encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
-    summaries, runs = {}, {}
+    summaries, runs, changed = {}, {}, {}
     distance = RLConfig().distance
     for seed in args.seeds:
         for algo in args.algos:
@@ -279,14 +291,16 @@ def main(argv: list[str] | None = None) -> int:
                 run = _train(args, root, algo, rule, seed,
                              encoder if METHODS[algo][0] == "costar" else None)
                 runs[(algo, rule, seed)] = run
-                trained_with = load_checkpoint(run / CHECKPOINT_NAME)["config"].get("encoder")
+                saved = load_checkpoint(run / CHECKPOINT_NAME)["config"]
+                trained_with = saved.get("encoder")
+                changed[(algo, rule, seed)] = _changed_settings(saved["rl"], RULES[rule])
                 for mode in MODES:
                     summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
                                                                    distance)
                     summaries[(algo, rule, seed, mode)]["encoder"] = trained_with
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
-    print(f"wrote {_write(args, summaries, runs, command.strip())}")
+    print(f"wrote {_write(args, summaries, runs, changed, command.strip())}")
     return 0
 
 
