@@ -192,8 +192,15 @@ def _changed_settings(saved_rl: dict, rule: RLConfig) -> str:
 
 
 def _exceptions(changed: dict[tuple, str]) -> str:
-    runs = [f"{a} {r} seed {seed}: {c}" for (a, r, seed), c in sorted(changed.items()) if c]
-    return f" except ({'; '.join(runs)})" if runs else ""
+    by_setting: dict[str, list[str]] = {}
+    for (algo, rule, seed), settings in sorted(changed.items()):
+        by_setting.setdefault(settings, []).append(f"{algo} {rule} seed {seed}")
+    if set(by_setting) == {""}:
+        return ""
+    if len(by_setting) == 1:
+        return f" except {next(iter(by_setting))} (every run)"
+    parts = [f"{', '.join(runs)}: {settings}" for settings, runs in by_setting.items() if settings]
+    return f" except ({'; '.join(parts)})"
 
 
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
