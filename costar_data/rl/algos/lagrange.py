@@ -66,18 +66,18 @@ class PIDLagrange:
     The plain multiplier is an integrator alone; behind the lag of a policy that takes epochs to
     change its cost it winds up and oscillates (``docs/ARCHITECTURE.md``). Here
     ``λ = max(0, kp·P + I + kd·D)`` with ``I += ki·excess`` (kept ≥ 0), ``P`` an EMA of the
-    excess and ``D`` the rise of the excess's EMA over the last ``d_delay`` updates (only a
-    rise counts). Fed the excess (cost − τ) rather than the cost, so ``D`` carries no warm-up
-    of τ; with τ fixed per task the two differ only there.
+    excess and ``D`` the rise of that same EMA over the last ``d_delay`` updates (only a rise
+    counts). Fed the excess (cost − τ) rather than the cost, so ``D`` carries no warm-up of τ;
+    with τ fixed per task the two differ only there, and OmniSafe's two EMAs (P's of the
+    excess, D's of the cost) are then one at its default of one α for both.
     """
 
-    _ARRAYS = ("integral", "delta_p", "excess_ema", "penalty")
+    _ARRAYS = ("integral", "excess_ema", "penalty")
 
     def __init__(self, init: float, kp: float, ki: float, kd: float, d_delay: int,
                  ema_alpha: float, constraints: int = 1) -> None:
         self.kp, self.ki, self.kd, self.ema_alpha = kp, ki, kd, ema_alpha
         self.integral = np.full(constraints, float(init))
-        self.delta_p = np.zeros(constraints)
         self.excess_ema = np.zeros(constraints)
         # per constraint the excess EMA of up to d_delay updates ago (OmniSafe's cost_ds)
         self.history = [deque([0.0], maxlen=d_delay) for _ in range(constraints)]
@@ -101,10 +101,9 @@ class PIDLagrange:
         for k in np.flatnonzero(np.isfinite(excess)):
             e = excess[k]
             self.integral[k] = max(0.0, self.integral[k] + self.ki * e)
-            self.delta_p[k] = a * self.delta_p[k] + (1.0 - a) * e
             self.excess_ema[k] = a * self.excess_ema[k] + (1.0 - a) * e
             rise = max(0.0, self.excess_ema[k] - self.history[k][0])
-            self.penalty[k] = max(0.0, self.kp * self.delta_p[k] + self.integral[k]
+            self.penalty[k] = max(0.0, self.kp * self.excess_ema[k] + self.integral[k]
                                   + self.kd * rise)
             self.history[k].append(float(self.excess_ema[k]))
 

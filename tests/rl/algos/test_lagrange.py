@@ -3,9 +3,8 @@
 A policy's cost follows its multiplier only over epochs of learning, and the cost it is judged
 by is a window of recent episodes. On that plant the plain multiplier (an integrator moved by
 Adam, whose step does not shrink with the excess) oscillates around τ; the PID multiplier must
-settle there (its purpose). On this plant its integral alone, a step proportional to the excess,
-already settles; P and D trim the first overshoot (a scratch run: lowest cost 18.1 against 16.1
-without them).
+settle there (its purpose). What this plant singles out is the integral's step in proportion
+to the excess, which the plain multiplier lacks; it does not test P or D on their own.
 """
 
 from __future__ import annotations
