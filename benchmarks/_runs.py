@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import resource
 import shlex
+import signal
 import subprocess
 from pathlib import Path
 
@@ -26,10 +27,26 @@ def children_cpu() -> float:
 
 def run_cli(cmd: list[str], quiet: bool = False) -> float:
     """Run one console-script command, echoed first so a log shows what ran; returns the CPU
-    seconds it used (its own children included)."""
+    seconds it used (its own children included).
+
+    The command stops with the driver. A SIGTERM to the driver is passed on to it, so no
+    orphaned ``costar-finetune`` keeps its run directory locked. On Ctrl-C (which the terminal
+    sends to both) the driver waits for it to stop on its own. ``subprocess.run`` would
+    SIGKILL it 0.25 s later, mid-checkpoint if that is where it was."""
     print("$ " + shlex.join(cmd), flush=True)
     before = children_cpu()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL if quiet else None)
+    child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None)
+    previous = signal.signal(signal.SIGTERM, lambda *_: child.terminate())
+    try:
+        try:
+            code = child.wait()
+        except KeyboardInterrupt:
+            child.wait()
+            raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if code:
+        raise subprocess.CalledProcessError(code, cmd)
     return children_cpu() - before
 
 
