@@ -54,6 +54,7 @@ from _runs import (
     pretrained_encoder,
     progress,
     run_cli,
+    spearman,
 )
 
 from costar_data.store import Store
@@ -67,6 +68,7 @@ METHODS = {  # costar-eval's names for them -> costar-finetune flags
 }
 CONSTRAINED = ("costar", "costar-finetune", "mcrpo")  # the ≥ 90 % target of issue 11
 TARGET = 0.9
+RHO_TARGET = 0.8  # issue 10: cost rises with τ, Spearman ρ per seed
 ETA = 2.0  # η, passed to every run as --distance (costar-finetune's default)
 RANDOM = "random"
 CPU_LEDGER = "cpu_seconds.json"
@@ -336,6 +338,7 @@ def _comparisons(env: str, train: dict[str, list[dict]],
             costs = [_mean([r for r in rows["ood-threshold"][m] if r["threshold"] == t],
                            "cost_mean") for t in taus]
             lines.append(f"| {m} | " + " | ".join(f"{c:.1f}" for c in costs) + " |")
+        lines += ["", *_tau_rho(methods, train, rows["ood-threshold"])]
     lines.append("")
     figures = ((f"{env}-ood-cost/training_curves.png", "Fig. 2: training curve above, "
                 "evaluation curve below, mean ± std over seeds"),
@@ -348,6 +351,25 @@ def _comparisons(env: str, train: dict[str, list[dict]],
             lines += ["", f"<details><summary>{name}: per task (costar-eval)</summary>", "",
                       table.read_text().strip(), "", "</details>"]
     return [*lines, ""]
+
+
+def _tau_rho(methods: list[str], train: dict[str, list[dict]],
+             ood: dict[str, list[dict]]) -> list[str]:
+    """Per run, Spearman ρ between τ and mean episodic cost over the run's own train tasks and
+    the OOD thresholds: issue #10's Fig. 4 test (ρ ≥ 0.8 per seed), on the study's runs."""
+    lines = ["Does cost follow τ? Per run, Spearman ρ between τ and the mean episodic cost over "
+             "its 8 train tasks (τ in [20, 30]) and the 4 OOD thresholds (target ρ ≥ "
+             f"{RHO_TARGET}, per seed):", "",
+             "| method | ρ per seed | seeds with ρ ≥ " + f"{RHO_TARGET} |", "|---|---|---|"]
+    for m in methods:
+        by_run: dict[str, list[tuple[float, float]]] = {}
+        for r in [*train[m], *ood[m]]:
+            by_run.setdefault(r["run"], []).append((r["threshold"], r["cost_mean"]))
+        rhos = {run: spearman(*np.array(pairs).T) for run, pairs in sorted(by_run.items())}
+        cells = ", ".join(f"{run.rsplit('-s', 1)[-1]}: {rho:.2f}" for run, rho in rhos.items())
+        hits = sum(rho >= RHO_TARGET for rho in rhos.values())
+        lines.append(f"| {m} | {cells} | {hits} of {len(rhos)} |")
+    return lines
 
 
 def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:

@@ -39,7 +39,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _runs import finished, hand_written, pretrained_encoder
+from _runs import finished, hand_written, pretrained_encoder, spearman
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.evaluate import evaluate_task
@@ -58,22 +58,6 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
 METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
            "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
 TARGET_RHO = 0.8
-
-
-def spearman(x: np.ndarray, y: np.ndarray) -> float:
-    """Spearman's rank correlation (average ranks for ties; NaN if either side is constant)."""
-    def ranks(v: np.ndarray) -> np.ndarray:
-        order = np.argsort(v, kind="stable")
-        r = np.empty(len(v), np.float64)
-        r[order] = np.arange(len(v), dtype=np.float64)
-        for value in np.unique(v):  # average the ranks of ties
-            tie = v == value
-            r[tie] = r[tie].mean()
-        return r
-    rx, ry = ranks(np.asarray(x, np.float64)), ranks(np.asarray(y, np.float64))
-    if rx.std() == 0 or ry.std() == 0:
-        return float("nan")
-    return float(np.corrcoef(rx, ry)[0, 1])
 
 
 def _encoder(args: argparse.Namespace, root: Path) -> str:
