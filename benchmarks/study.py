@@ -7,13 +7,14 @@
         --encoder-steps 50 --episodes 2 --eval-every 1 --out runs/scratch-study \\
         --results runs/scratch-study/results                 # a smoke run (~25 min on 2 cores)
 
-Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>k``, so budgets
-never mix):
+Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>k``, with
+``-<tokens>`` for an ``--encoder-tokens`` variant, so budgets and encoders never mix):
 
 - ``offline/`` + ``encoder/``: the encoder's store, ``costar-collect --suite multi`` (four cost
   schedules × τ 20, 25: tasks that differ by cost function, as issue 10's conditioning stores)
   and ``--suite train --seed 0`` (eight τ of the training range), ``--offline-episodes`` per
-  task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults.
+  task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults
+  (``--encoder-tokens``: another token layout, e.g. ``invariant-tau``, for a variant study).
 - ``<method>-s<seed>/``: one ``costar-finetune`` run per method and seed on the env's ``train``
   suite, per-task constraint decisions (the default), writing into ``stores/<run>/``: the
   offline segments (hard links: a closed segment never changes) plus the run's own rollouts, so
@@ -86,10 +87,16 @@ def _charge(root: Path, name: str, cpu_seconds: float) -> None:
     path.write_text(json.dumps(ledger, indent=1))
 
 
+def _pretrain_flags(args: argparse.Namespace) -> tuple[str, ...]:
+    """``costar-pretrain-encoder`` flags beyond its defaults (smoke runs, token variants)."""
+    return (*(("--steps", str(args.encoder_steps)) if args.encoder_steps is not None else ()),
+            *(("--tokens", args.encoder_tokens) if args.encoder_tokens is not None else ()))
+
+
 def _encoder(args: argparse.Namespace, root: Path) -> Path:
     per_task = ["--episodes", str(args.offline_episodes), "--workers", "2"]
     env = ["--env", root.name]
-    pretrain = () if args.encoder_steps is None else ("--steps", str(args.encoder_steps))
+    pretrain = _pretrain_flags(args)
     before = children_cpu()
     encoder = pretrained_encoder(root / "offline", root / "encoder",
                                  [[*env, "--suite", "multi", *per_task],
@@ -484,7 +491,7 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             f"costar-finetune (encoder finetuned online), mcrpo, mcup; per-task constraint "
             f"decisions (`--constraint task`, the default), η = {ETA}. Encoder: "
             f"`costar-pretrain-encoder` with "
-            + ("its defaults" if args.encoder_steps is None else f"--steps {args.encoder_steps}")
+            + (shlex.join(_pretrain_flags(args)) or "its defaults")
             + f" on `costar-collect --suite multi` + `--suite train --seed 0`, "
             f"{args.offline_episodes} episodes per task. Evaluation: `costar-eval` (mean "
             f"action), {args.episodes} episodes per task on train and OOD thresholds, "
@@ -520,8 +527,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes per task of the encoder's offline store (default: 10)")
     p.add_argument("--encoder-steps", type=int, default=None,
                    help="pretraining steps (default: costar-pretrain-encoder's; smoke runs)")
+    p.add_argument("--encoder-tokens", choices=["invariant", "invariant-tau", "paper"],
+                   default=None, help="costar-pretrain-encoder --tokens (default: its own, "
+                                      "invariant); the default --out then ends in -<tokens>")
     p.add_argument("--out", type=Path, default=None,
-                   help="runs root (default: runs/study-<steps/1000>k)")
+                   help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>])")
     p.add_argument("--results", type=Path, default=RESULTS,
                    help="where study.md and study/ (tables, plots) go (default: "
                         "benchmarks/results)")
@@ -554,7 +564,8 @@ def _evaluate_env(args: argparse.Namespace, root: Path, copied: Path) -> dict[st
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    args.out = args.out or Path(f"runs/study-{args.steps // 1000}k")
+    variant = f"-{args.encoder_tokens}" if args.encoder_tokens else ""
+    args.out = args.out or Path(f"runs/study-{args.steps // 1000}k{variant}")
     copied = args.results / "study"
     sections = []
     try:
