@@ -383,27 +383,43 @@ class WindowSampler:
         """``[n_labels]`` episodes of ``split`` that hold windows of each label."""
         return self._pool_of(split, by_label=True).key_episodes.cpu().numpy()
 
+    def _distinct(self, distinct_episodes: bool | None) -> bool:
+        """Whether positives come from another episode than their anchor (default: unless
+        ``labels="task"``)."""
+        return self.labels != "task" if distinct_episodes is None else distinct_episodes
+
+    def pairable_labels(self, split: str = "train",
+                        distinct_episodes: bool | None = None) -> torch.Tensor:
+        """Indices of the labels ``sample_pairs`` can draw an (anchor, positive) pair of: with
+        windows in two episodes of ``split`` (in one, where a positive may share its anchor's
+        episode). A task's first episode in a growing store is not one yet."""
+        need = 2 if self._distinct(distinct_episodes) else 1
+        return torch.nonzero(self._pool_of(split, by_label=True).key_episodes >= need).flatten()
+
     def sample_pairs(
         self, groups: int, n_tasks: int, generator: torch.Generator | None = None,
         split: str = "train", distinct_episodes: bool | None = None,
+        among: torch.Tensor | None = None,
     ) -> PairBatch:
         """``groups`` InfoNCE problems, each over ``n_tasks`` distinct labels × 2 windows.
 
         ``distinct_episodes`` (default: True unless ``labels="task"``) draws the positive
         from another episode than its anchor (uniformly from the label's rows outside the
-        anchor's episode).
+        anchor's episode). ``among`` (label indices, default: all) limits the labels drawn;
+        with all of them in order it draws exactly what the default does.
         """
-        if not 2 <= n_tasks <= self.n_labels:
+        among = torch.arange(self.n_labels, device=self.device) if among is None else among
+        if not 2 <= n_tasks <= len(among):
             raise EncoderDataError(
-                f"batch_tasks = {n_tasks}: expected 2..{self.n_labels} (labels in the data)"
+                f"batch_tasks = {n_tasks}: expected 2..{len(among)} (labels in the data)"
             )
         gen = generator or self.generator
         pool = self._pool_of(split, by_label=True)
         names = [f"label {label}" for label in self.label_ids]
-        scores = torch.rand(groups, self.n_labels, generator=gen, device=self.device)
-        label = scores.argsort(dim=-1)[:, :n_tasks]
+        scores = torch.rand(groups, len(among), generator=gen, device=self.device)
+        label = among.to(self.device)[scores.argsort(dim=-1)[:, :n_tasks]]
         anchor = self._draw_positions(pool, label, gen, names, split)
-        if not (self.labels != "task" if distinct_episodes is None else distinct_episodes):
+        if not self._distinct(distinct_episodes):
             positive = self._draw_positions(pool, label, gen, names, split)
         else:
             single = pool.key_episodes[label] < 2

@@ -11,6 +11,7 @@ names an encoder file that exists.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -59,19 +60,28 @@ class EncoderFinetuner:
         return self._sampler
 
     def epoch(self, epoch: int) -> dict[str, float]:
-        """``steps`` InfoNCE updates on windows of the current store; returns mean scalars."""
+        """``steps`` InfoNCE updates on windows of the current store; returns mean scalars.
+
+        Each problem holds every label that has a pair to draw (``pairable_labels``): a task
+        the loop meets for the first time has one episode, and under constraint labels a
+        positive comes from another episode, so its labels join from its second episode on.
+        With fewer than two such labels there is no InfoNCE problem and the epoch takes no
+        step (its scalars are NaN)."""
         sampler = self._current_sampler()
         sampler.generator.manual_seed(self.seed + epoch)
+        ready = sampler.pairable_labels()
+        steps = self.steps if len(ready) >= 2 else 0
         totals = {"loss": 0.0, "mi_bound": 0.0, "accuracy": 0.0}
-        for _ in range(self.steps):
+        for _ in range(steps):
             stats = contrastive_step(self.encoder, self.optimizer,
-                                     sampler.sample_pairs(self.groups, sampler.n_labels))
+                                     sampler.sample_pairs(self.groups, len(ready), among=ready))
             totals["loss"] += stats.loss
             totals["mi_bound"] += stats.mi_bound
             totals["accuracy"] += stats.accuracy
         self.encoder.eval()
-        out = {f"encoder/{k}": v / max(self.steps, 1) for k, v in totals.items()}
+        out = {f"encoder/{k}": v / steps if steps else math.nan for k, v in totals.items()}
         out["encoder/tasks"] = float(sampler.n_tasks)
+        out["encoder/labels"] = float(len(ready))
         return out
 
     def save(self, path: Path) -> str:

@@ -81,6 +81,20 @@ def test_row_order_does_not_matter_and_draws_are_seeded(
     assert not torch.equal(one.anchor.tokens, other.anchor.tokens)
 
 
+def test_pairs_among_some_labels_draw_only_those_and_all_of_them_draw_the_default(
+    train_tasks: list[TaskSpec], arrays: list[dict]
+) -> None:
+    default = _sampler(train_tasks, arrays, seed=5).sample_pairs(4, 4)
+    every = _sampler(train_tasks, arrays, seed=5)
+    same = every.sample_pairs(4, 4, among=torch.arange(every.n_labels))
+    assert torch.equal(default.anchor.tokens, same.anchor.tokens)
+    assert torch.equal(default.positive.tokens, same.positive.tokens)
+    some = every.sample_pairs(20, 2, among=torch.tensor([1, 3]))
+    assert set(some.anchor.label.unique().tolist()) == {1, 3}
+    with pytest.raises(EncoderDataError, match=r"expected 2\.\.2 "):
+        every.sample_pairs(2, 3, among=torch.tensor([1, 3]))
+
+
 def test_fitted_normaliser_uses_training_rows(
     train_tasks: list[TaskSpec], arrays: list[dict]
 ) -> None:

@@ -7,6 +7,7 @@ import csv
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -199,3 +200,26 @@ def test_finetuner_reads_only_the_segments_added_since_its_last_epoch(tmp_path, 
     assert store.read_stats.chunks == chunks + 2  # only the new segment's two episodes
     assert third["encoder/tasks"] == 3.0
     assert finetuner._sampler is not None and finetuner._sampler.steps("train") == 6 * 1000
+
+
+def test_finetuner_waits_for_a_new_tasks_second_episode_under_constraint_labels(tmp_path,
+                                                                                encoder_path):
+    """Constraint labels draw a positive from another episode than its anchor, so a task the
+    loop meets for the first time (one episode in the store) cannot be in an InfoNCE problem
+    yet: it joins from its second episode on instead of stopping the run (which it did at
+    seed 1 of the 1M study, whose train tasks are not the offline store's)."""
+    encoder = load(encoder_path)
+    encoder.labels = "constraint"
+    recipe = {"env": "PointGoal", "tasks": ("PointGoal:A:tau=20", "PointGoal:B:tau=25"),
+              "episodes": 2, "store": str(tmp_path / "store")}
+    collect_all(Recipe(**recipe), progress=False)
+    store = Store(tmp_path / "store")
+    finetuner = EncoderFinetuner(encoder, store, steps=2, lr=1e-4, groups=2, seed=0)
+    assert np.isfinite(finetuner.epoch(0)["encoder/loss"])
+    new_task = {"tasks": ("PointGoal:A>B@500:tau=30",), "episodes": 1}
+    collect_all(Recipe(**recipe | new_task | {"seed": 1}), progress=False)
+    one = finetuner.epoch(1)  # A:tau=30 and B:tau=30 have one episode each
+    assert one["encoder/tasks"] == 3.0 and one["encoder/labels"] == 2.0
+    assert np.isfinite(one["encoder/loss"])
+    collect_all(Recipe(**recipe | new_task | {"seed": 2}), progress=False)
+    assert finetuner.epoch(2)["encoder/labels"] == 4.0
