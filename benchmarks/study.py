@@ -373,7 +373,9 @@ def _tau_rho(methods: list[str], train: dict[str, list[dict]],
         for r in [*train[m], *ood[m]]:
             by_run.setdefault(r["run"], []).append((r["threshold"], r["cost_mean"]))
         rhos = {run: spearman(*np.array(pairs).T) for run, pairs in sorted(by_run.items())}
-        cells = ", ".join(f"{run.rsplit('-s', 1)[-1]}: {rho:.2f}" for run, rho in rhos.items())
+        cells = ", ".join(f"{run.rsplit('-s', 1)[-1]}: "
+                          + ("n/a (the same cost at every τ)" if np.isnan(rho) else f"{rho:.2f}")
+                          for run, rho in rhos.items())
         hits = sum(rho >= RHO_TARGET for rho in rhos.values())
         lines.append(f"| {m} | {cells} | {hits} of {len(rhos)} |")
     return lines
