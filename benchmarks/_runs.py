@@ -38,11 +38,10 @@ def run_cli(cmd: list[str], quiet: bool = False) -> float:
     child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None)
     previous = signal.signal(signal.SIGTERM, lambda *_: child.terminate())
     try:
-        try:
-            code = child.wait()
-        except KeyboardInterrupt:
-            child.wait()
-            raise
+        code = child.wait()
+    except KeyboardInterrupt:
+        child.wait()
+        raise
     finally:
         signal.signal(signal.SIGTERM, previous)
     if code:
