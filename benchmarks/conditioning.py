@@ -15,7 +15,8 @@
    R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer, width 32; the
    defaults), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
    the named variants ``ours-wide`` (width 64), ``ours-2layer``, ``ours-recent`` (labels by the
-   window's last k/4 steps) and ``ours-2layer-recent`` (``VARIANTS``).
+   window's last k/4 steps), ``ours-2layer-recent``, ``ours-tau`` (Fourier features of τ) and
+   ``ours-pool16`` (recency pooling, half-life 16 steps) (``VARIANTS``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -86,14 +87,16 @@ VARIANTS = {"ours": [],
             "ours-2layer": ["--layers", "2", *WIDE],
             "ours-recent": ["--labels", "recent"],
             "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE],
-            "ours-tau": ["--tokens", "invariant-tau"]}
+            "ours-tau": ["--tokens", "invariant-tau"],
+            "ours-pool16": ["--pool-halflife", "16"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, width 32)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64)",
                  "ours-wide": "ours, width 64",
                  "ours-2layer": "ours, 2 layers, width 64",
                  "ours-recent": "ours, labels by the last k/4 steps",
                  "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps",
-                 "ours-tau": "ours, plus Fourier features of τ in the token"}
+                 "ours-tau": "ours, plus Fourier features of τ in the token",
+                 "ours-pool16": "ours, recency pooling (half-life 16 steps)"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
@@ -307,8 +310,8 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
                 cells += ["-", "-"]
             cells.append(_top_confusion(picked))
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
-    RESULTS.write_text("\n".join(lines) + "\n" + hand_written(RESULTS))
-    print(f"wrote {RESULTS}")
+    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
+    print(f"wrote {args.results}")
 
 
 
@@ -421,6 +424,9 @@ def main() -> None:
     probe_cmd.add_argument("--stride", type=int, default=16, help="steps between probe windows")
     probe_cmd.add_argument("--no-train-suite", dest="train_suite", action="store_false",
                            help="skip the PointGoal train-suite encoders")
+    probe_cmd.add_argument("--results", type=Path, default=RESULTS,
+                           help=f"the report to write (default: {RESULTS.name} in "
+                                "benchmarks/results; another name for a study of its own runs)")
     probe_cmd.add_argument("--report-only", action="store_true",
                            help="write the results from the runs already made, train nothing")
     cost_cmd.add_argument("--repeats", type=int, default=7)

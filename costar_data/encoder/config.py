@@ -50,6 +50,11 @@ class EncoderConfig:
                             "switch latency, a higher train-suite task accuracy, and an "
                             "online loop ~15 %% slower: benchmarks/results/conditioning.md, "
                             "loop.md)")
+    pool_halflife: float = _field(
+        0.0, "pooling of the transformer's tokens into h: 0 (the default) is the masked mean; "
+             "> 0 weights each token by 2^(-age/halflife), age in steps before the window's "
+             "last, so z follows a constraint switch sooner and reads each constraint from "
+             "fewer steps (a variant: benchmarks/results/conditioning-pool.md)")
     ff_width: int = _field(64, "hidden width of each transformer layer's feed-forward block")
     mlp_hidden: int = _field(256, "hidden width of the 'mlp' architecture's two hidden layers")
     residual_hidden: int = _field(64, "hidden width of the safe residual block E2")
@@ -76,6 +81,10 @@ class EncoderConfig:
             _require(value >= 1, name, "an integer >= 1", value)
         _require(self.width % self.heads == 0, "heads", f"a divisor of width={self.width}",
                  self.heads)
+        _require(self.pool_halflife >= 0, "pool_halflife", "a number >= 0 (0: the mean)",
+                 self.pool_halflife)
+        _require(self.pool_halflife == 0 or self.arch == "transformer", "pool_halflife",
+                 "0 for arch 'mlp' (it pools nothing)", self.pool_halflife)
         _require(0.0 <= self.dropout < 1.0, "dropout", "a number in [0, 1)", self.dropout)
         _require(self.temperature > 0, "temperature", "a number > 0", self.temperature)
 

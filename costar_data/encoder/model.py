@@ -12,7 +12,9 @@ Callers hand ``encode`` raw transitions; the encoder derives its token features 
 
 Windows may be partly padded (the first steps of an episode): ``mask[b, i]`` is True for a real
 transition. Padded tokens are zeroed, excluded from attention and pooling, and a window with no
-real transition at all encodes to a finite z.
+real transition at all encodes to a finite z. Windows are left-padded, so the last token is the
+newest; ``config.pool_halflife`` > 0 pools with weights that halve every that many steps back
+from it instead of the plain mean (a variant for switch latency).
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
 
 
 class _TransformerTrunk(nn.Module):
-    """Tokens → h: linear embedding, learned positions, pre-norm transformer, masked mean."""
+    """Tokens → h: linear embedding, learned positions, pre-norm transformer, masked
+    (recency-weighted) mean."""
 
     def __init__(self, config: EncoderConfig, features: int) -> None:
         super().__init__()
@@ -55,13 +58,17 @@ class _TransformerTrunk(nn.Module):
             layer, config.layers, norm=nn.LayerNorm(config.width), enable_nested_tensor=False
         )
         self.head = nn.Linear(config.width, config.z_dim)
+        age = torch.arange(config.window - 1, -1, -1, dtype=torch.float32)
+        pool = (torch.exp2(-age / config.pool_halflife) if config.pool_halflife > 0
+                else torch.ones(config.window))
+        self.register_buffer("pool", pool, persistent=False)  # derived from the config
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         # An all-padding window would give attention no key at all (NaN); let it attend to its
         # zeroed tokens instead and pool to zero below.
         empty = ~mask.any(dim=1, keepdim=True)
         tokens = self.body(self.embed(x) + self.position, src_key_padding_mask=~(mask | empty))
-        return self.head(_masked_mean(tokens, mask))
+        return self.head(_masked_mean(tokens, mask, self.pool))
 
     def project(self, x: torch.Tensor) -> torch.Tensor:
         """Tokens ``[..., F]`` → their embedding without its bias ``[..., width]``: a linear map
@@ -85,7 +92,7 @@ class _TransformerTrunk(nn.Module):
         for layer in self.body.layers:
             h = _attention(layer.self_attn, layer.norm1(h), attend).add_(h)
             h = layer.linear2(layer.activation(layer.linear1(layer.norm2(h)))).add_(h)
-        return self.head(_masked_mean(self.body.norm(h), mask))
+        return self.head(_masked_mean(self.body.norm(h), mask, self.pool))
 
 
 def _attention(
@@ -100,10 +107,11 @@ def _attention(
     return attn.out_proj(out.transpose(1, 2).reshape(batch, k, width))
 
 
-def _masked_mean(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of ``tokens`` [B, k, width] over the real ones; zero for a window with none."""
-    weights = mask.unsqueeze(-1).to(tokens.dtype)
-    return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1.0)
+def _masked_mean(tokens: torch.Tensor, mask: torch.Tensor, pool: torch.Tensor) -> torch.Tensor:
+    """Mean of ``tokens`` [B, k, width] over the real ones, weighted by ``pool`` [k]; zero for
+    a window with none."""
+    weights = (mask.to(tokens.dtype) * pool).unsqueeze(-1)
+    return (tokens * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1e-12)
 
 
 class _MLPTrunk(nn.Module):

@@ -9,12 +9,13 @@ from costar_data.encoder.model import SafeTaskEncoder
 K = 16
 
 
-def _model(arch: str = "transformer", residual: bool = True) -> SafeTaskEncoder:
+def _model(arch: str = "transformer", residual: bool = True,
+           pool_halflife: float = 0.0) -> SafeTaskEncoder:
     """Random weights far from the init (positions, norms and biases included), with dropout."""
     torch.manual_seed(0)
     config = EncoderConfig(window=K, arch=arch, residual=residual, width=32, heads=4,
                            ff_width=64, mlp_hidden=64, residual_hidden=32, z_dim=8,
-                           dropout=0.2, tokens="paper")
+                           dropout=0.2, tokens="paper", pool_halflife=pool_halflife)
     model = SafeTaskEncoder(config, 6, 2)
     with torch.no_grad():
         for p in model.parameters():
@@ -35,9 +36,10 @@ def _mask(kind: str, batch: int = 8) -> torch.Tensor:
 @pytest.mark.parametrize("residual", [True, False])
 @pytest.mark.parametrize("kind", ["full", "padded", "with-empty"])
 @pytest.mark.parametrize("fastpath", [False, True])
-def test_encode_prepared_equals_the_module_forward(residual: bool, kind: str,
-                                                   fastpath: bool) -> None:
-    model = _model(residual=residual).train()  # finetuning leaves it in train mode
+@pytest.mark.parametrize("pool_halflife", [0.0, 4.0])
+def test_encode_prepared_equals_the_module_forward(residual: bool, kind: str, fastpath: bool,
+                                                   pool_halflife: float) -> None:
+    model = _model(residual=residual, pool_halflife=pool_halflife).train()  # as finetuning
     x = torch.randn(8, K, model.features) * 2
     mask = _mask(kind)
     z = model.encode_prepared(model.project(x), mask)
