@@ -16,7 +16,8 @@
    defaults), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
    the named variants ``ours-wide`` (width 64), ``ours-2layer``, ``ours-recent`` (labels by the
    window's last k/4 steps), ``ours-2layer-recent``, ``ours-tau`` (Fourier features of τ) and
-   ``ours-pool16`` / ``ours-pool8`` (recency pooling, half-life 16 / 8 steps) (``VARIANTS``).
+   ``ours-pool16`` / ``ours-pool8`` (recency pooling, half-life 16 / 8 steps), and
+   ``ours-pool{8,16}-recent`` (the same with labels by the last k/4 steps) (``VARIANTS``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -89,7 +90,9 @@ VARIANTS = {"ours": [],
             "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE],
             "ours-tau": ["--tokens", "invariant-tau"],
             "ours-pool16": ["--pool-halflife", "16"],
-            "ours-pool8": ["--pool-halflife", "8"]}
+            "ours-pool8": ["--pool-halflife", "8"],
+            "ours-pool8-recent": ["--pool-halflife", "8", "--labels", "recent"],
+            "ours-pool16-recent": ["--pool-halflife", "16", "--labels", "recent"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, width 32)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64)",
                  "ours-wide": "ours, width 64",
@@ -98,7 +101,9 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, wi
                  "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps",
                  "ours-tau": "ours, plus Fourier features of τ in the token",
                  "ours-pool16": "ours, recency pooling (half-life 16 steps)",
-                 "ours-pool8": "ours, recency pooling (half-life 8 steps)"}
+                 "ours-pool8": "ours, recency pooling (half-life 8 steps)",
+                 "ours-pool8-recent": "ours, recency pooling (8), labels by the last k/4 steps",
+                 "ours-pool16-recent": "ours, recency pooling (16), labels by the last k/4 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
