@@ -12,12 +12,14 @@
    encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
    PointGoal also ``--suite train`` at seed 0.
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
-   R in ``--seeds``: ``ours`` (invariant tokens, constraint labels, 1 layer, width 32; the
-   defaults), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
-   the named variants ``ours-wide`` (width 64), ``ours-2layer``, ``ours-recent`` (labels by the
-   window's last k/4 steps), ``ours-2layer-recent``, ``ours-tau`` (Fourier features of τ) and
-   ``ours-pool16`` / ``ours-pool8`` (recency pooling, half-life 16 / 8 steps), and
-   ``ours-pool{8,16}-recent`` (the same with labels by the last k/4 steps) (``VARIANTS``).
+   R in ``--seeds``: ``ours`` (invariant tokens, recency pooling with half-life 8, labels by
+   the window's last k/4 steps, 1 layer, width 32; the defaults since 2026-12-21), ``paper``
+   (``--tokens paper --labels task``, the paper's token and labels), and the named variants
+   (``VARIANTS``): ``ours-mean`` (the default until 2026-12-21: mean pool, labels by the whole
+   window) and, measured with its pooling and labels, ``ours-wide`` (width 64),
+   ``ours-2layer``, ``ours-recent`` (labels by the last k/4 steps), ``ours-2layer-recent`` and
+   ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by the whole window),
+   ``ours-pool16`` (half-life 16, the same labels) and ``ours-pool16-recent``.
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -81,29 +83,37 @@ COST = RESULTS.with_name("conditioning-cost.md")
 # since is half as wide (loop.md: about 0.6x the online call's time). Variants measured with it
 # keep it, so their rows stay what was run; so do the 2-layer ones (the default until 2026-12-16).
 WIDE = ["--width", "64", "--heads", "4", "--ff-width", "128"]
+# The pooling and labels of the default until 2026-12-21 (masked mean, labels by the whole
+# window); the default since pools by recency (half-life 8) with labels by the last k/4 steps.
+# Variants measured before keep the old pooling (and labels), so their rows stay what was run.
+MEAN_POOL = ["--pool-halflife", "0"]
+MEAN = [*MEAN_POOL, "--labels", "constraint"]
 # Pretraining flags per variant.
 VARIANTS = {"ours": [],
-            "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE],
-            "ours-wide": WIDE,
-            "ours-2layer": ["--layers", "2", *WIDE],
-            "ours-recent": ["--labels", "recent"],
-            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE],
-            "ours-tau": ["--tokens", "invariant-tau"],
-            "ours-pool16": ["--pool-halflife", "16"],
-            "ours-pool8": ["--pool-halflife", "8"],
-            "ours-pool8-recent": ["--pool-halflife", "8", "--labels", "recent"],
-            "ours-pool16-recent": ["--pool-halflife", "16", "--labels", "recent"]}
-VARIANT_NAMES = {"ours": "ours (invariant tokens, constraint labels; 1 layer, width 32)",
-                 "paper": "paper (raw tokens, task labels; 2 layers, width 64)",
-                 "ours-wide": "ours, width 64",
-                 "ours-2layer": "ours, 2 layers, width 64",
-                 "ours-recent": "ours, labels by the last k/4 steps",
-                 "ours-2layer-recent": "ours, 2 layers, width 64, labels by the last k/4 steps",
-                 "ours-tau": "ours, plus Fourier features of τ in the token",
-                 "ours-pool16": "ours, recency pooling (half-life 16 steps)",
-                 "ours-pool8": "ours, recency pooling (half-life 8 steps)",
-                 "ours-pool8-recent": "ours, recency pooling (8), labels by the last k/4 steps",
-                 "ours-pool16-recent": "ours, recency pooling (16), labels by the last k/4 steps"}
+            "ours-mean": MEAN,
+            "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE, *MEAN_POOL],
+            "ours-wide": [*WIDE, *MEAN],
+            "ours-2layer": ["--layers", "2", *WIDE, *MEAN],
+            "ours-recent": ["--labels", "recent", *MEAN_POOL],
+            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE, *MEAN_POOL],
+            "ours-tau": ["--tokens", "invariant-tau", *MEAN],
+            "ours-pool16": ["--pool-halflife", "16", "--labels", "constraint"],
+            "ours-pool8": ["--labels", "constraint"],
+            "ours-pool16-recent": ["--pool-halflife", "16"]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
+                         "the last k/4 steps; 1 layer, width 32)",
+                 "ours-mean": "ours, mean pool, labels by the whole window (the default until "
+                              "2026-12-21)",
+                 "paper": "paper (raw tokens, task labels; 2 layers, width 64, mean pool)",
+                 "ours-wide": "ours-mean, width 64",
+                 "ours-2layer": "ours-mean, 2 layers, width 64",
+                 "ours-recent": "ours-mean, labels by the last k/4 steps",
+                 "ours-2layer-recent": "ours-mean, 2 layers, width 64, labels by the last k/4 "
+                                       "steps",
+                 "ours-tau": "ours-mean, plus Fourier features of τ in the token",
+                 "ours-pool16": "ours, half-life 16, labels by the whole window",
+                 "ours-pool8": "ours, labels by the whole window",
+                 "ours-pool16-recent": "ours, half-life 16"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

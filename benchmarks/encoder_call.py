@@ -4,7 +4,8 @@
     python benchmarks/encoder_call.py --quick    # 3 repeats of 5 calls, same table (smoke check)
 
 For PointGoal and SwimmerVelocity token layouts (default ``EncoderConfig``: k = 64, 1 layer
-since 2026-12-16, width 32 and 2 heads since 2026-12-17, invariant tokens; randomly initialised,
+since 2026-12-16, width 32 and 2 heads since 2026-12-17, recency pooling (half-life 8)
+since 2026-12-21, invariant tokens; randomly initialised,
 which costs the same as a trained model), one call encodes 16 windows of prepared tokens, as
 ``WindowContext`` does at every step. Variants:
 
@@ -22,9 +23,10 @@ repeat the variants take turns, so load from other processes hits them alike; th
 per-repeat ratios. Every cell also checks max |z_variant − z_off|.
 
 A second table times the lean path alone (full windows, 1 thread) for encoder shapes
-(``SHAPES``: the default, 2 layers, and the ``wide`` default until 2026-12-17 of width 64,
-4 heads, feed-forward 128), taking turns within each repeat, with each shape's ratio to the default:
-what a shape saves the online loop per step before its conditioning is weighed
+(``SHAPES``: the default, 2 layers, the ``wide`` default until 2026-12-17 of width 64,
+4 heads, feed-forward 128, and the plain masked mean the default pooled by until 2026-12-21
+instead of recency weights), taking turns within each repeat, with each shape's ratio to the
+default: what a shape saves the online loop per step before its conditioning is weighed
 (conditioning.md).
 """
 
@@ -50,7 +52,8 @@ ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
 VARIANTS = ("off", "on", "lean")
 MASKS = ("full", "padded")
 SHAPES = {"default": {}, "2 layers": {"layers": 2},
-          "wide": {"width": 64, "heads": 4, "ff_width": 128}}
+          "wide": {"width": 64, "heads": 4, "ff_width": 128},
+          "mean pool": {"pool_halflife": 0.0}}
 ENVS_PER_CALL = 16
 
 

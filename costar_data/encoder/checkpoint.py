@@ -15,7 +15,8 @@ Format ``costar-encoder/1`` recorded no token layout; its statistics and weights
 paper's raw tokens. ``load`` refuses it with one line (a model that reads it with another layout
 would mis-read every feature silently), unless asked to with ``legacy=True``, which loads it as
 ``tokens="paper"``. A checkpoint whose recorded layout differs from the one this code derives
-for its config is refused the same way.
+for its config is refused the same way. A config saved before ``pool_halflife`` existed loads
+with 0, the masked mean those encoders were trained with (not today's default).
 """
 
 from __future__ import annotations
@@ -170,6 +171,7 @@ def load(
     config_fields = dict(payload["config"]) if isinstance(payload["config"], dict) else {}
     if payload["format"] == LEGACY_FORMAT:
         config_fields["tokens"] = "paper"
+    config_fields.setdefault("pool_halflife", 0.0)  # saved before recency pooling: the mean
     try:
         config = EncoderConfig(**config_fields)
     except (TypeError, ValueError) as error:

@@ -51,10 +51,11 @@ class EncoderConfig:
                             "online loop ~15 %% slower: benchmarks/results/conditioning.md, "
                             "loop.md)")
     pool_halflife: float = _field(
-        0.0, "pooling of the transformer's tokens into h: 0 (the default) is the masked mean; "
-             "> 0 weights each token by 2^(-age/halflife), age in steps before the window's "
-             "last, so z follows a constraint switch sooner and reads each constraint from "
-             "fewer steps (a variant: benchmarks/results/conditioning-pool.md)")
+        8.0, "pooling of the transformer's tokens into h: each token weighted by "
+             "2^(-age/halflife), age in steps before the window's last; 0 is the masked mean "
+             "(the default until 2026-12-21). With 'recent' labels z follows a constraint "
+             "switch in ~15 steps instead of 20-40, at the same probe accuracy "
+             "(benchmarks/results/conditioning-pool.md). The 'mlp' ablation pools nothing")
     ff_width: int = _field(64, "hidden width of each transformer layer's feed-forward block")
     mlp_hidden: int = _field(256, "hidden width of the 'mlp' architecture's two hidden layers")
     residual_hidden: int = _field(64, "hidden width of the safe residual block E2")
@@ -83,8 +84,6 @@ class EncoderConfig:
                  self.heads)
         _require(self.pool_halflife >= 0, "pool_halflife", "a number >= 0 (0: the mean)",
                  self.pool_halflife)
-        _require(self.pool_halflife == 0 or self.arch == "transformer", "pool_halflife",
-                 "0 for arch 'mlp' (it pools nothing)", self.pool_halflife)
         _require(0.0 <= self.dropout < 1.0, "dropout", "a number in [0, 1)", self.dropout)
         _require(self.temperature > 0, "temperature", "a number > 0", self.temperature)
 
@@ -100,10 +99,11 @@ class PretrainConfig:
         None, "N: distinct labels (tasks, or constraints) per InfoNCE problem (default: all)"
     )
     labels: str = _field(
-        "constraint",
-        "contrastive labels: 'constraint' (the cost function and τ active over the window; "
-        "windows across a switch are not drawn; positives from different episodes), 'recent' "
-        "(as constraint, over the window's last k/4 steps: z follows a switch sooner) or "
+        "recent",
+        "contrastive labels: 'recent' (the cost function and τ active over the window's last "
+        "k/4 steps; a window that crossed a switch less than k/4 steps ago is not drawn; "
+        "positives from different episodes: with recency pooling z follows a switch sooner), "
+        "'constraint' (the same over the whole window; the default until 2026-12-21) or "
         "'task' (the paper's: the task id, any window, positives from any episode)",
         choices=LABELS,
     )

@@ -79,7 +79,7 @@ def store_sampler(
     normaliser: Normaliser | None = None,
     device: str | torch.device = "cpu",
     tokens: str | None = None,
-    labels: str = "constraint",
+    labels: str = "recent",
 ) -> tuple[list[TaskSpec], WindowSampler]:
     """The store's tasks and a window sampler over all of them (what finetuning rebuilds);
     ``tokens`` and ``labels`` as ``WindowSampler`` takes them."""

@@ -10,15 +10,17 @@ windows, so held-out windows never overlap training ones.
 
 Contrastive labels (``labels``):
 
-* ``constraint`` (default): a window's label is the constraint active over it,
+* ``constraint``: a window's label is the constraint active over it,
   ``TaskSpec.constraint_at(t)`` — env, layout or velocity limit, and τ — so ``A`` and ``A>B@500``
   before step 500 share a label instead of being each other's negatives. Windows that straddle a
   switch have no label and are never drawn for pairs; the positive of an anchor comes from a
   *different episode* of its label, so an encoder cannot pass by fingerprinting an episode.
-* ``recent``: as ``constraint``, but over the window's last k / 4 steps only
-  (``recent_steps``): a window that crossed a switch at least k / 4 steps ago is drawn, labelled
-  by the new constraint, so the encoder learns to read the newest transitions and the online z
-  follows a switch sooner (benchmarks/results/conditioning.md, switch latency).
+* ``recent`` (``costar-pretrain-encoder``'s default since 2026-12-21): as ``constraint``, but
+  over the window's last k / 4 steps only (``recent_steps``): a window that crossed a switch at
+  least k / 4 steps ago is drawn, labelled by the new constraint, so the encoder learns to read
+  the newest transitions. With the recency pooling of ``EncoderConfig.pool_halflife`` the online
+  z follows a switch in ~15 steps instead of 20-40; with the plain mean this label alone did not
+  (benchmarks/results/conditioning-pool.md).
 * ``task``: the COSTAR paper's: the label is the task id, any window (also across the switch),
   the positive from any episode of the task.
 """
@@ -163,7 +165,7 @@ class WindowSampler:
         normaliser: Normaliser | None = None,
         device: str | torch.device = "cpu",
         tokens: str | None = None,
-        labels: str = "constraint",
+        labels: str = "recent",
     ) -> None:
         if len(task_ids) != len(arrays) or len(task_ids) < 1:
             raise EncoderDataError(f"windows: expected one array dict per task, got "

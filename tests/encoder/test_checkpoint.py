@@ -146,3 +146,20 @@ def test_a_recorded_layout_that_differs_fails_in_one_line(tmp_path: Path) -> Non
     with pytest.raises(EncoderCheckpointError, match=r"token layout differs from what this "
                        r"version derives \(kind 'paper' vs 'invariant'\); retrain$"):
         load(path)
+
+
+def test_a_checkpoint_saved_before_recency_pooling_loads_with_the_mean(tmp_path: Path) -> None:
+    # Encoders trained before pool_halflife existed pooled by the plain mean; reading them with
+    # today's default of 8 would shift every z silently.
+    torch.manual_seed(0)
+    mean = SafeTaskEncoder(dataclasses.replace(CONFIG, pool_halflife=0.0), 5, 2).eval()
+    path = tmp_path / "encoder.pt"
+    save_checkpoint(path, mean)
+    payload = torch.load(path, weights_only=True)
+    del payload["config"]["pool_halflife"]
+    payload["content_sha256"] = _content_digest(payload)
+    torch.save(payload, path)
+    loaded = load(path)
+    assert loaded.config.pool_halflife == 0.0 and EncoderConfig().pool_halflife == 8.0
+    raw = torch.randn(3, 8, token_dim(5, 2))
+    assert torch.equal(loaded.encode(raw), mean.encode(raw))

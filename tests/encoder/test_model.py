@@ -142,7 +142,7 @@ def test_encode_rejects_missing_fields_long_windows_and_bad_masks() -> None:
 @pytest.mark.parametrize(("overrides", "match"), [
     ({"window": 0}, "window"), ({"arch": "rnn"}, "arch"), ({"heads": 3}, "divisor of width"),
     ({"dropout": 1.0}, "dropout"), ({"temperature": 0.0}, "temperature"),
-    ({"pool_halflife": -1.0}, "pool_halflife"), ({"arch": "mlp", "pool_halflife": 8.0}, "mlp"),
+    ({"pool_halflife": -1.0}, "pool_halflife"),
 ])
 def test_bad_config_values_raise(overrides: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -152,10 +152,12 @@ def test_bad_config_values_raise(overrides: dict, match: str) -> None:
 def test_recency_pooling_weighs_the_newest_tokens_most() -> None:
     # The same weights pooled by the mean and with a half-life of 1 step: changing the
     # window's oldest token moves the recency-pooled z less, its newest token moves it more.
-    mean = _model("transformer", residual=False)
-    config = dataclasses.replace(mean.config, pool_halflife=1.0)
-    recent = SafeTaskEncoder(config, OBS_DIM, ACT_DIM, mean.normaliser).eval()
-    recent.load_state_dict(mean.state_dict())  # the pooling weights are not state
+    model = _model("transformer", residual=False)
+    mean, recent = (SafeTaskEncoder(dataclasses.replace(model.config, pool_halflife=halflife),
+                                    OBS_DIM, ACT_DIM, model.normaliser).eval()
+                    for halflife in (0.0, 1.0))
+    for m in (mean, recent):
+        m.load_state_dict(model.state_dict())  # the pooling weights are not state
     torch.testing.assert_close(recent.trunk.pool[-3:], torch.tensor([0.25, 0.5, 1.0]))
     x = torch.randn(16, K, mean.features)
     mask = torch.ones(16, K, dtype=torch.bool)
