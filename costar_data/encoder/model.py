@@ -13,8 +13,9 @@ Callers hand ``encode`` raw transitions; the encoder derives its token features 
 Windows may be partly padded (the first steps of an episode): ``mask[b, i]`` is True for a real
 transition. Padded tokens are zeroed, excluded from attention and pooling, and a window with no
 real transition at all encodes to a finite z. Windows are left-padded, so the last token is the
-newest; ``config.pool_halflife`` > 0 pools with weights that halve every that many steps back
-from it instead of the plain mean (a variant for switch latency).
+newest; pooling weights halve every ``config.pool_halflife`` steps back from it (8 by default;
+0 is the plain mean), so z follows a constraint switch sooner
+(benchmarks/results/conditioning-pool.md).
 """
 
 from __future__ import annotations
