@@ -39,9 +39,11 @@ def _heldout_accuracy(train: Path, heldout: Path, out: Path, tokens: str, labels
 def test_z_reads_the_active_constraint_of_heldout_episodes(
     multi_store: Path, heldout_multi_store: Path, tmp_path: Path
 ) -> None:
+    # The defaults: recency pooling, labels by the window's last k/4 steps.
     accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path, "invariant",
-                                 "constraint")
-    # balanced, chance 0.5; 0.902 / 0.907 / 0.947 over pretraining seeds 0 / 1 / 2
+                                 "recent")
+    # balanced, chance 0.5; 0.868 / 0.884 / 0.911 over pretraining seeds 0 / 1 / 2 (the mean
+    # pool with whole-window labels: 0.896 / 0.895 / 0.917)
     assert accuracy >= 0.8
 
 
