@@ -19,7 +19,8 @@
    window) and, measured with its pooling and labels, ``ours-wide`` (width 64),
    ``ours-2layer``, ``ours-recent`` (labels by the last k/4 steps), ``ours-2layer-recent`` and
    ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by the whole window),
-   ``ours-pool16`` (half-life 16, the same labels) and ``ours-pool16-recent``.
+   ``ours-pool16`` (half-life 16, the same labels), ``ours-pool16-recent`` and
+   ``ours-tau-pool8`` (``ours-tau``'s token with the default pooling and labels).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -99,7 +100,8 @@ VARIANTS = {"ours": [],
             "ours-tau": ["--tokens", "invariant-tau", *MEAN],
             "ours-pool16": ["--pool-halflife", "16", "--labels", "constraint"],
             "ours-pool8": ["--labels", "constraint"],
-            "ours-pool16-recent": ["--pool-halflife", "16"]}
+            "ours-pool16-recent": ["--pool-halflife", "16"],
+            "ours-tau-pool8": ["--tokens", "invariant-tau"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
                          "the last k/4 steps; 1 layer, width 32)",
                  "ours-mean": "ours, mean pool, labels by the whole window (the default until "
@@ -113,7 +115,8 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life
                  "ours-tau": "ours-mean, plus Fourier features of τ in the token",
                  "ours-pool16": "ours, half-life 16, labels by the whole window",
                  "ours-pool8": "ours, labels by the whole window",
-                 "ours-pool16-recent": "ours, half-life 16"}
+                 "ours-pool16-recent": "ours, half-life 16",
+                 "ours-tau-pool8": "ours, plus Fourier features of τ in the token"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
