@@ -12,15 +12,16 @@
    encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
    PointGoal also ``--suite train`` at seed 0.
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
-   R in ``--seeds``: ``ours`` (invariant tokens, recency pooling with half-life 8, labels by
-   the window's last k/4 steps, 1 layer, width 32; the defaults since 2026-12-21), ``paper``
-   (``--tokens paper --labels task``, the paper's token and labels), and the named variants
-   (``VARIANTS``): ``ours-mean`` (the default until 2026-12-21: mean pool, labels by the whole
-   window) and, measured with its pooling and labels, ``ours-wide`` (width 64),
-   ``ours-2layer``, ``ours-recent`` (labels by the last k/4 steps), ``ours-2layer-recent`` and
-   ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by the whole window),
-   ``ours-pool16`` (half-life 16, the same labels), ``ours-pool16-recent`` and
-   ``ours-tau-pool8`` (``ours-tau``'s token with the default pooling and labels).
+   R in ``--seeds``: ``ours`` (invariant tokens with Fourier features of τ, recency pooling with
+   half-life 8, labels by the window's last k/4 steps, 1 layer, width 32; the defaults since
+   2026-12-21), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
+   the named variants (``VARIANTS``): ``ours-invariant`` (the default tokens until 2026-12-21,
+   without τ's features), ``ours-mean`` (the default until 2026-12-21: those tokens, mean pool,
+   labels by the whole window) and, measured with its tokens, pooling and labels, ``ours-wide``
+   (width 64), ``ours-2layer``, ``ours-recent`` (labels by the last k/4 steps),
+   ``ours-2layer-recent`` and ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by
+   the whole window), ``ours-pool16`` (half-life 16, the same labels) and
+   ``ours-pool16-recent``, with ``ours-invariant``'s tokens.
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -89,23 +90,29 @@ WIDE = ["--width", "64", "--heads", "4", "--ff-width", "128"]
 # Variants measured before keep the old pooling (and labels), so their rows stay what was run.
 MEAN_POOL = ["--pool-halflife", "0"]
 MEAN = [*MEAN_POOL, "--labels", "constraint"]
+# The tokens of the default until 2026-12-21 (no Fourier features of τ); variants measured
+# before the default changed keep them, so their rows stay what was run.
+INVARIANT = ["--tokens", "invariant"]
 # Pretraining flags per variant.
 VARIANTS = {"ours": [],
-            "ours-mean": MEAN,
+            "ours-invariant": INVARIANT,
+            "ours-mean": [*INVARIANT, *MEAN],
             "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE, *MEAN_POOL],
-            "ours-wide": [*WIDE, *MEAN],
-            "ours-2layer": ["--layers", "2", *WIDE, *MEAN],
-            "ours-recent": ["--labels", "recent", *MEAN_POOL],
-            "ours-2layer-recent": ["--labels", "recent", "--layers", "2", *WIDE, *MEAN_POOL],
+            "ours-wide": [*INVARIANT, *WIDE, *MEAN],
+            "ours-2layer": [*INVARIANT, "--layers", "2", *WIDE, *MEAN],
+            "ours-recent": [*INVARIANT, "--labels", "recent", *MEAN_POOL],
+            "ours-2layer-recent": [*INVARIANT, "--labels", "recent", "--layers", "2", *WIDE,
+                                   *MEAN_POOL],
             "ours-tau": ["--tokens", "invariant-tau", *MEAN],
-            "ours-pool16": ["--pool-halflife", "16", "--labels", "constraint"],
-            "ours-pool8": ["--labels", "constraint"],
-            "ours-pool16-recent": ["--pool-halflife", "16"],
-            "ours-tau-pool8": ["--tokens", "invariant-tau"]}
-VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
-                         "the last k/4 steps; 1 layer, width 32)",
-                 "ours-mean": "ours, mean pool, labels by the whole window (the default until "
-                              "2026-12-21)",
+            "ours-pool16": [*INVARIANT, "--pool-halflife", "16", "--labels", "constraint"],
+            "ours-pool8": [*INVARIANT, "--labels", "constraint"],
+            "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16"]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens with Fourier features of τ, recency pooling "
+                         "with half-life 8, labels by the last k/4 steps; 1 layer, width 32)",
+                 "ours-invariant": "ours without the Fourier features of τ (the default "
+                                   "tokens until 2026-12-21)",
+                 "ours-mean": "ours-invariant, mean pool, labels by the whole window (the "
+                              "default until 2026-12-21)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64, mean pool)",
                  "ours-wide": "ours-mean, width 64",
                  "ours-2layer": "ours-mean, 2 layers, width 64",
@@ -113,10 +120,9 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life
                  "ours-2layer-recent": "ours-mean, 2 layers, width 64, labels by the last k/4 "
                                        "steps",
                  "ours-tau": "ours-mean, plus Fourier features of τ in the token",
-                 "ours-pool16": "ours, half-life 16, labels by the whole window",
-                 "ours-pool8": "ours, labels by the whole window",
-                 "ours-pool16-recent": "ours, half-life 16",
-                 "ours-tau-pool8": "ours, plus Fourier features of τ in the token"}
+                 "ours-pool16": "ours-invariant, half-life 16, labels by the whole window",
+                 "ours-pool8": "ours-invariant, labels by the whole window",
+                 "ours-pool16-recent": "ours-invariant, half-life 16"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
@@ -178,9 +184,15 @@ def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dic
     reads = np.stack(predicted, axis=1) == np.asarray(new)[:, None]  # [E, T - 500]
     out: dict[str, list[int]] = {}
     for name, row in zip(schedule, reads, strict=True):
-        run = np.convolve(row.astype(int), np.ones(STABLE, int), "valid") == STABLE
-        out.setdefault(name, []).append(int(np.argmax(run)) if run.any() else len(row))
+        out.setdefault(name, []).append(stable_latency(row))
     return out
+
+
+def stable_latency(reads: np.ndarray) -> int:
+    """The first step d (after the switch) from which ``reads`` (one bool per step from the
+    switch on) is True on ``STABLE`` consecutive steps; ``len(reads)`` when never."""
+    run = np.convolve(reads.astype(int), np.ones(STABLE, int), "valid") == STABLE
+    return int(np.argmax(run)) if run.any() else len(reads)
 
 
 def _metrics(checkpoint: Path) -> dict[str, Any]:
@@ -281,7 +293,7 @@ def _top_confusion(picked: list[dict[str, Any]]) -> str:
 
 def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
     command = "python benchmarks/conditioning.py probe " + " ".join(sys.argv[2:])
-    shown = [v for v in VARIANTS if any(key.split("/")[1] == v for key in rows)]
+    shown = [v for v in args.variants if any(key.split("/")[1] == v for key in rows)]
     lines = ["# Conditioning: the active constraint in z", "", *_header(command.strip()),
              "## Current-constraint probe (balanced accuracy, held-out store of seed 1)", "",
              "| env | target | " + " | ".join(VARIANT_NAMES[v] for v in shown)
@@ -439,7 +451,8 @@ def main() -> None:
         sub.add_argument("--episodes", type=int, default=10, help="episodes per task per store")
     probe_cmd, cost_cmd = commands.choices["probe"], commands.choices["cost"]
     probe_cmd.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    probe_cmd.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    probe_cmd.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS,
+                           help="encoder variants to train and report (default: all)")
     probe_cmd.add_argument("--steps", type=int, help="pretraining steps (default: the CLI's)")
     probe_cmd.add_argument("--stride", type=int, default=16, help="steps between probe windows")
     probe_cmd.add_argument("--no-train-suite", dest="train_suite", action="store_false",
