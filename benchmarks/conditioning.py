@@ -12,16 +12,15 @@
    encoder's training store) and S = 1 (a store of other episodes, never trained on), and for
    PointGoal also ``--suite train`` at seed 0.
 2. Encoders: ``costar-pretrain-encoder --store <seed-0 store> --seed R`` with its defaults for
-   R in ``--seeds``: ``ours`` (invariant tokens with Fourier features of τ, recency pooling with
-   half-life 8, labels by the window's last k/4 steps, 1 layer, width 32; the defaults since
-   2026-12-21), ``paper`` (``--tokens paper --labels task``, the paper's token and labels), and
-   the named variants (``VARIANTS``): ``ours-invariant`` (the default tokens until 2026-12-21,
-   without τ's features), ``ours-mean`` (the default until 2026-12-21: those tokens, mean pool,
-   labels by the whole window) and, measured with its tokens, pooling and labels, ``ours-wide``
+   R in ``--seeds``: ``ours`` (invariant tokens, recency pooling with half-life 8, labels by
+   the window's last k/4 steps, 1 layer, width 32; the defaults since 2026-12-21), ``paper``
+   (``--tokens paper --labels task``, the paper's token and labels), and the named variants
+   (``VARIANTS``, each pinning its tokens): ``ours-mean`` (the default until 2026-12-21: mean
+   pool, labels by the whole window) and, measured with its pooling and labels, ``ours-wide``
    (width 64), ``ours-2layer``, ``ours-recent`` (labels by the last k/4 steps),
    ``ours-2layer-recent`` and ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by
-   the whole window), ``ours-pool16`` (half-life 16, the same labels) and
-   ``ours-pool16-recent``, with ``ours-invariant``'s tokens.
+   the whole window), ``ours-pool16`` (half-life 16, the same labels), ``ours-pool16-recent``
+   and ``ours-tau-pool8`` (``ours-tau``'s token with the default pooling and labels).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -90,12 +89,10 @@ WIDE = ["--width", "64", "--heads", "4", "--ff-width", "128"]
 # Variants measured before keep the old pooling (and labels), so their rows stay what was run.
 MEAN_POOL = ["--pool-halflife", "0"]
 MEAN = [*MEAN_POOL, "--labels", "constraint"]
-# The tokens of the default until 2026-12-21 (no Fourier features of τ); variants measured
-# before the default changed keep them, so their rows stay what was run.
+# The default tokens, pinned: a variant's row stays what was run should the default change.
 INVARIANT = ["--tokens", "invariant"]
 # Pretraining flags per variant.
 VARIANTS = {"ours": [],
-            "ours-invariant": INVARIANT,
             "ours-mean": [*INVARIANT, *MEAN],
             "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE, *MEAN_POOL],
             "ours-wide": [*INVARIANT, *WIDE, *MEAN],
@@ -106,13 +103,12 @@ VARIANTS = {"ours": [],
             "ours-tau": ["--tokens", "invariant-tau", *MEAN],
             "ours-pool16": [*INVARIANT, "--pool-halflife", "16", "--labels", "constraint"],
             "ours-pool8": [*INVARIANT, "--labels", "constraint"],
-            "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16"]}
-VARIANT_NAMES = {"ours": "ours (invariant tokens with Fourier features of τ, recency pooling "
-                         "with half-life 8, labels by the last k/4 steps; 1 layer, width 32)",
-                 "ours-invariant": "ours without the Fourier features of τ (the default "
-                                   "tokens until 2026-12-21)",
-                 "ours-mean": "ours-invariant, mean pool, labels by the whole window (the "
-                              "default until 2026-12-21)",
+            "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16"],
+            "ours-tau-pool8": ["--tokens", "invariant-tau"]}
+VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
+                         "the last k/4 steps; 1 layer, width 32)",
+                 "ours-mean": "ours, mean pool, labels by the whole window (the default until "
+                              "2026-12-21)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64, mean pool)",
                  "ours-wide": "ours-mean, width 64",
                  "ours-2layer": "ours-mean, 2 layers, width 64",
@@ -120,9 +116,10 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens with Fourier features of τ, re
                  "ours-2layer-recent": "ours-mean, 2 layers, width 64, labels by the last k/4 "
                                        "steps",
                  "ours-tau": "ours-mean, plus Fourier features of τ in the token",
-                 "ours-pool16": "ours-invariant, half-life 16, labels by the whole window",
-                 "ours-pool8": "ours-invariant, labels by the whole window",
-                 "ours-pool16-recent": "ours-invariant, half-life 16"}
+                 "ours-pool16": "ours, half-life 16, labels by the whole window",
+                 "ours-pool8": "ours, labels by the whole window",
+                 "ours-pool16-recent": "ours, half-life 16",
+                 "ours-tau-pool8": "ours, plus Fourier features of τ in the token"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint

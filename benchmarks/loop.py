@@ -18,12 +18,12 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   until 2026-12-16): what the encoder's depth costs; its probe accuracy and switch latency
   are in conditioning.md;
 - ``costar-paper``: the default with the paper's raw tokens (``tokens="paper"``): what the
-  default token features cost the online loop (issue 10's budget: at most 10 % per step);
+  invariant token features cost the online loop (issue 10's budget: at most 10 % per step);
 - ``costar-wide``: the default with the wider transformer it had until 2026-12-17 (width 64,
   4 heads, feed-forward 128): what the width costs; its probe accuracy and switch latency are
   in conditioning.md (``ours-wide``);
-- ``costar-invariant``: the default without the Fourier features of τ (``tokens="invariant"``,
-  the default layout until 2026-12-21): what those features cost the online loop;
+- ``costar-tau``: the default with the ``invariant-tau`` token layout (Fourier features of τ
+  added): what those features cost the online loop;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -70,7 +70,7 @@ VARIANTS = {
     "costar-2layer": {"algo": "costar", "vector": "sync"},
     "costar-paper": {"algo": "costar", "vector": "sync"},
     "costar-wide": {"algo": "costar", "vector": "sync"},
-    "costar-invariant": {"algo": "costar", "vector": "sync"},
+    "costar-tau": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
@@ -78,7 +78,7 @@ VARIANTS = {
 ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
             "costar-paper": {"tokens": "paper"},
             "costar-wide": {"width": 64, "heads": 4, "ff_width": 128},
-            "costar-invariant": {"tokens": "invariant"}}
+            "costar-tau": {"tokens": "invariant-tau"}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -229,8 +229,8 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                 lines.append(f"- {env}: {variant} at {ratio:.2f}x MCRPO's env-steps/s, {kind} "
                              f"(median of the repeats' side-by-side ratios; target ≥ 0.8x: "
                              f"{'met' if ratio >= 0.8 else 'NOT met'}).")
-    features = (("costar", "costar-paper", "the default token features", "the paper's tokens"),
-                ("costar", "costar-invariant", "the Fourier features of τ", "the invariant tokens"))
+    features = (("costar", "costar-paper", "the invariant token features", "the paper's tokens"),
+                ("costar-tau", "costar", "the Fourier features of τ", "the invariant tokens"))
     for env in ENVS:
         for variant, base, what, against in features:
             if {variant, base} <= set(results[env]):

@@ -14,7 +14,7 @@ Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>
   schedules × τ 20, 25: tasks that differ by cost function, as issue 10's conditioning stores)
   and ``--suite train --seed 0`` (eight τ of the training range), ``--offline-episodes`` per
   task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults
-  (``--encoder-tokens``: another token layout, e.g. ``invariant``, for a variant study).
+  (``--encoder-tokens``: another token layout, e.g. ``invariant-tau``, for a variant study).
 - ``<method>-s<seed>/``: one ``costar-finetune`` run per method and seed on the env's ``train``
   suite, per-task constraint decisions (the default), writing into ``stores/<run>/``: the
   offline segments (hard links: a closed segment never changes) plus the run's own rollouts, so
@@ -531,8 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pretraining steps (default: costar-pretrain-encoder's; smoke runs)")
     p.add_argument("--encoder-tokens", choices=["invariant", "invariant-tau", "paper"],
                    default=None, help="costar-pretrain-encoder --tokens (default: its own, "
-                                      "invariant-tau); the default --out then ends in "
-                                      "-<tokens>")
+                                      "invariant); the default --out then ends in -<tokens>")
     p.add_argument("--out", type=Path, default=None,
                    help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>])")
     p.add_argument("--results", type=Path, default=RESULTS,

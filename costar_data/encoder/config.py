@@ -65,11 +65,10 @@ class EncoderConfig:
         0.1, "InfoNCE temperature of the cosine similarity; kept so finetuning uses the same loss"
     )
     tokens: str = _field(
-        "invariant-tau",
-        "token features derived from the raw transition: 'invariant-tau' (world-frame hazard "
-        "lidar on Goal envs, speed-by-cost histogram on Velocity envs, Fourier features of tau), "
-        "'invariant' (the same without tau's features; the default until 2026-12-21) or 'paper' "
-        "(raw concat)",
+        "invariant",
+        "token features derived from the raw transition: 'invariant' (world-frame hazard lidar "
+        "on Goal envs, speed-by-cost histogram on Velocity envs), 'invariant-tau' (the same "
+        "plus Fourier features of tau; a variant) or 'paper' (raw concat)",
         choices=TOKENS,
     )
 

@@ -8,7 +8,7 @@ the encoder and the sampler call the same ``derive``, so training and inference 
 Layouts (``EncoderConfig.tokens``):
 
 * ``paper`` — the COSTAR paper's token, the raw concatenation itself.
-* ``invariant`` — makes the active constraint visible to a per-token embedding:
+* ``invariant`` (default) — makes the active constraint visible to a per-token embedding:
 
   - Goal envs: the layout's own shape, independent of where the robot stands and how it faces.
     Each hazard-lidar bin k of s' that sees something places a point at its distance
@@ -35,13 +35,13 @@ Layouts (``EncoderConfig.tokens``):
 
   The last two columns stay (c, τ): the safe residual block E2 reads them.
 
-* ``invariant-tau`` (default since 2026-12-21) — ``invariant`` plus Fourier features of τ, sin
-  and cos of 2π τ / P for the periods ``TAU_PERIODS`` (1 to 32), before (c, τ): in a column
-  normalised over the store, a τ gap of 0.2 (the train suite draws 20.2 and 20.4) is ~0.07
-  standard deviations, and most held-out task confusions of the ``invariant`` encoders on the
-  train suite are that pair; at period 1 the same gap is 72° of phase. With them the train
-  suite's held-out task accuracy is 1.000 instead of 0.93, at the same current-constraint probe
-  and switch latency (benchmarks/results/conditioning-tau.md).
+* ``invariant-tau`` — ``invariant`` plus Fourier features of τ, sin and cos of 2π τ / P for the
+  periods ``TAU_PERIODS`` (1 to 32), before (c, τ): in a column normalised over the store, a τ
+  gap of 0.2 (the train suite draws 20.2 and 20.4) is ~0.07 standard deviations, and most
+  held-out task confusions of the ``invariant`` encoders on the train suite are that pair
+  (benchmarks/results/conditioning.md); at period 1 the same gap is 72° of phase. A variant:
+  the train suite's task accuracy rises to 1.000, the probe and switch latency stay, but COSTAR
+  on SwimmerVelocity learned far less with it (benchmarks/results/conditioning-tau.md).
 
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
@@ -58,7 +58,7 @@ from costar_data.encoder.config import TOKENS as TOKEN_LAYOUTS
 from costar_data.encoder.features import token_dim
 from costar_data.tasks import GOAL_ENVS
 
-DEFAULT_TOKENS = "invariant-tau"
+DEFAULT_TOKENS = "invariant"
 
 # Observation sizes of the envs, for an encoder built without naming its env.
 ENV_OBS_DIMS = {"PointGoal": 44, "CarGoal": 51, "SwimmerVelocity": 8, "HumanoidVelocity": 348}
