@@ -67,6 +67,7 @@ METHODS = {  # costar-eval's names for them -> costar-finetune flags
     "mcrpo": ["--algo", "mcrpo"],
     "mcup": ["--algo", "mcup"],
 }
+METHOD_NOTES = {"costar": " (frozen encoder)", "costar-finetune": " (encoder finetuned online)"}
 CONSTRAINED = ("costar", "costar-finetune", "mcrpo")  # the ≥ 90 % target of issue 11
 TARGET = 0.9
 RHO_TARGET = 0.8  # issue 10: cost rises with τ, Spearman ρ per seed
@@ -489,8 +490,9 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             + (" (this report: the same with `--report-only`)  " if args.report_only else "  "),
             f"Report written {now}; machine {platform.machine()}, {os.cpu_count()} cores, "
             f"Python {platform.python_version()}.  ",
-            f"Seeds {', '.join(map(str, args.seeds))}; methods: costar (frozen encoder), "
-            f"costar-finetune (encoder finetuned online), mcrpo, mcup; per-task constraint "
+            f"Seeds {', '.join(map(str, args.seeds))}; methods: "
+            + ", ".join(f"{m}{METHOD_NOTES.get(m, '')}" for m in args.methods)
+            + "; per-task constraint "
             f"decisions (`--constraint task`, the default), η = {ETA}. Encoder: "
             f"`costar-pretrain-encoder` with "
             + (shlex.join(_pretrain_flags(args)) or "its defaults")
