@@ -47,7 +47,8 @@ from costar_data.store import Store
 
 RESULTS = Path(__file__).parent / "results" / "conditioning-diagnosis.md"
 TOKEN_MEANS = (4, 16, 64)
-Feature = Callable[[torch.Tensor], np.ndarray]  # raw windows [W, k, F] -> features [W, D]
+# raw windows [W, k, F] -> each named feature of them [W, D], computed in one pass
+Features = Callable[[torch.Tensor], dict[str, np.ndarray]]
 
 
 def switch_windows(store: Store, k: int) -> list[tuple[str, str, torch.Tensor]]:
@@ -67,41 +68,53 @@ def switch_windows(store: Store, k: int) -> list[tuple[str, str, torch.Tensor]]:
     return out
 
 
-def token_mean(encoder: SafeTaskEncoder, n: int) -> Feature:
-    """The mean of a window's last n derived tokens, in the encoder's layout."""
-    return lambda raw: encoder.layout.derive(raw[:, -n:]).mean(1).numpy()
+def token_means(encoder: SafeTaskEncoder) -> Features:
+    """The mean of a window's last n derived tokens (``TOKEN_MEANS``), in the encoder's layout."""
+    def means(raw: torch.Tensor) -> dict[str, np.ndarray]:
+        derived = encoder.layout.derive(raw)
+        return {f"mean of the last {n} derived tokens": derived[:, -n:].mean(1).numpy()
+                for n in TOKEN_MEANS}
+    return means
 
 
-def z_parts(encoder: SafeTaskEncoder) -> dict[str, Feature]:
+def z_parts(encoder: SafeTaskEncoder) -> Features:
     """The trunk's part of z, E2's part, and z, of full windows (``SafeTaskEncoder._z``)."""
-    def parts(raw: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    encoder.eval()
+
+    def parts(raw: torch.Tensor) -> dict[str, np.ndarray]:
         with torch.no_grad():
             x = normalise(encoder.layout.derive(raw), encoder.feature_mean, encoder.feature_std)
             mask = torch.ones(x.shape[:2], dtype=torch.bool)
             trunk = encoder.trunk(x, mask)
             safety = torch.cat([x[..., SAFETY_COLUMNS], mask.unsqueeze(-1).float()], dim=-1)
             residual = encoder.residual(safety.flatten(1))
-        return trunk.numpy(), residual.numpy()
-
-    encoder.eval()
-    return {"trunk part": lambda raw: parts(raw)[0], "E2 part": lambda raw: parts(raw)[1],
-            "z": lambda raw: sum(parts(raw))}
+        return {"trunk part": trunk.numpy(), "E2 part": residual.numpy(),
+                "z": (trunk + residual).numpy()}
+    return parts
 
 
-def chunked(feature: Feature, raw: torch.Tensor, chunk: int = 512) -> np.ndarray:
-    return np.concatenate([feature(raw[i:i + chunk]) for i in range(0, len(raw), chunk)])
+def chunked(features: Features, raw: torch.Tensor, chunk: int = 512) -> dict[str, np.ndarray]:
+    pieces = [features(raw[i:i + chunk]) for i in range(0, len(raw), chunk)]
+    return {name: np.concatenate([p[name] for p in pieces]) for name in pieces[0]}
 
 
-def measure(feature: Feature, fit: tuple[torch.Tensor, np.ndarray],
+def measure(features: Features, fit: tuple[torch.Tensor, np.ndarray],
             test: tuple[torch.Tensor, np.ndarray],
-            switches: list[tuple[str, str, torch.Tensor]]) -> dict[str, object]:
-    probe = Probe(chunked(feature, fit[0]), fit[1])
-    accuracy = balanced_accuracy(test[1], probe.predict(chunked(feature, test[0])))
-    latency: dict[str, list[int]] = {}
-    for schedule, new, windows in switches:
-        reads = probe.predict(chunked(feature, windows)) == new
-        latency.setdefault(schedule, []).append(stable_latency(reads))
-    return {"accuracy": accuracy, "latency": latency}
+            switches: list[tuple[str, str, torch.Tensor]]) -> dict[str, dict[str, object]]:
+    """Per named feature: the probe's held-out balanced accuracy and per-schedule latencies
+    (every window set passes through ``features`` once)."""
+    fitted, tested = chunked(features, fit[0]), chunked(features, test[0])
+    switched = [(schedule, new, chunked(features, windows)) for schedule, new, windows in switches]
+    out: dict[str, dict[str, object]] = {}
+    for name in fitted:
+        probe = Probe(fitted[name], fit[1])
+        latency: dict[str, list[int]] = {}
+        for schedule, new, values in switched:
+            latency.setdefault(schedule, []).append(
+                stable_latency(probe.predict(values[name]) == new))
+        out[name] = {"accuracy": balanced_accuracy(test[1], probe.predict(tested[name])),
+                     "latency": latency}
+    return out
 
 
 def _cell(values: list[float], digits: int) -> str:
@@ -132,18 +145,16 @@ def main() -> None:
                                                                                  args.stride)
     switches = switch_windows(test_store, k)
     schedules = sorted({schedule for schedule, _, _ in switches})
-    rows: list[tuple[str, str, list[dict[str, object]]]] = []
     first = encoders[args.variants[0], args.seeds[0]]
-    for n in TOKEN_MEANS:
-        rows.append(("no encoder", f"mean of the last {n} derived tokens",
-                     [measure(token_mean(first, n), fit, test, switches)]))
-        print(rows[-1][1], rows[-1][2][0]["accuracy"], flush=True)
+    rows = [("no encoder", name, [result]) for name, result in
+            measure(token_means(first), fit, test, switches).items()]
     for variant in args.variants:
         results: dict[str, list[dict[str, object]]] = {}
         for seed in args.seeds:
-            for name, feature in z_parts(encoders[variant, seed]).items():
-                results.setdefault(name, []).append(measure(feature, fit, test, switches))
-                print(variant, seed, name, results[name][-1]["accuracy"], flush=True)
+            for name, result in measure(z_parts(encoders[variant, seed]), fit, test,
+                                        switches).items():
+                results.setdefault(name, []).append(result)
+                print(variant, seed, name, result["accuracy"], flush=True)
         rows.extend((variant, name, values) for name, values in results.items())
     lines = [f"# Where the switch latency comes from ({args.env})", "",
              *_header("python benchmarks/conditioning_diagnosis.py " + " ".join(sys.argv[1:])),
