@@ -12,7 +12,9 @@ behaviour in the window stays the same, so only τ's path through the encoder ch
 - ``τ read``: the linear map's mean reading: does z keep τ's order outside the range?
 - ``|z| ×``: mean norm of z against the in-range windows' mean norm;
 - ``max σ``: per window, the largest |z_i − μ_i| / σ_i over z's dims, with μ, σ of the in-range
-  windows (mean over windows): what the policy's input normaliser sees (it clips at ±10).
+  windows (mean over windows): what the policy's input normaliser sees (it clips at ±10);
+- ``cos +0.2``: per window, the cosine between z at τ and at τ + 0.2 (mean over windows): does
+  a small step in τ keep z where it was (near 1), or send it elsewhere?
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from costar_data.tasks import TRAIN_TAU_RANGE
 RESULTS = Path(__file__).parent / "results" / "tau-extrapolation.md"
 PROBED = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
 TAU_COLUMN = -1  # the raw token's last column (features.TOKEN_FIELDS)
+NEIGHBOUR = 0.2  # τ step of the cos row (the train suite's closest pair, 20.2 and 20.4)
 
 
 def in_range_windows(store: Store, k: int, per_task: int, seed: int
@@ -70,14 +73,22 @@ def measure(path: str, store: Store, per_task: int, seed: int) -> dict:
     mu, sigma, norm = z[fit].mean(0), z[fit].std(0), np.linalg.norm(z[fit], axis=1).mean()
     rows = []
     for probe in PROBED:
-        moved = windows[torch.as_tensor(held)].clone()
-        moved[..., TAU_COLUMN] = probe
-        zp = encoder.encode(moved).numpy()
+        zp, zn = (encoder.encode(_with_tau(windows[torch.as_tensor(held)], tau)).numpy()
+                  for tau in (probe, probe + NEIGHBOUR))
+        cos = (zp * zn).sum(1) / (np.linalg.norm(zp, axis=1) * np.linalg.norm(zn, axis=1))
         rows.append({"tau": probe, "read": float((np.c_[zp, np.ones(len(zp))] @ coef).mean()),
                      "norm": float(np.linalg.norm(zp, axis=1).mean() / norm),
-                     "sigma": float(np.abs((zp - mu) / sigma).max(1).mean())})
+                     "sigma": float(np.abs((zp - mu) / sigma).max(1).mean()),
+                     "cos": float(cos.mean())})
     return {"r2": float(r2), "windows": len(z), "rows": rows,
             "trained_taus": sorted(set(store_taus(encoder)))}
+
+
+def _with_tau(windows: torch.Tensor, tau: float) -> torch.Tensor:
+    """The same windows with every step's τ set to ``tau``."""
+    moved = windows.clone()
+    moved[..., TAU_COLUMN] = tau
+    return moved
 
 
 def store_taus(encoder: SafeTaskEncoder) -> list[float]:
@@ -104,9 +115,10 @@ def write(args: argparse.Namespace, results: dict[str, dict], command: str) -> N
                   "| τ read | " + " | ".join(f"{row['read']:.1f}" for row in r["rows"]) + " |",
                   "| \\|z\\| × | " + " | ".join(f"{row['norm']:.1f}" for row in r["rows"]) + " |",
                   "| max σ | " + " | ".join(f"{row['sigma']:.1f}" for row in r["rows"]) + " |",
-                  ""]
-    RESULTS.write_text("\n".join(lines) + hand_written(RESULTS))
-    print(f"wrote {RESULTS}")
+                  f"| cos +{NEIGHBOUR:g} | " + " | ".join(f"{row['cos']:.2f}" for row in r["rows"])
+                  + " |", ""]
+    args.results.write_text("\n".join(lines) + hand_written(args.results))
+    print(f"wrote {args.results}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="an encoder checkpoint to measure (repeat for several)")
     p.add_argument("--per-task", type=int, default=150, help="windows per in-range task")
     p.add_argument("--seed", type=int, default=0, help="seed of the window draws and split")
+    p.add_argument("--results", type=Path, default=RESULTS, help="the report to write")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     args.encoder_paths = dict(item.split("=", 1) for item in args.encoder)
