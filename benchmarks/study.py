@@ -58,6 +58,7 @@ from _runs import (
     spearman,
 )
 
+from costar_data.encoder.config import DEFAULT_TOKENS, TOKENS
 from costar_data.store import Store
 
 RESULTS = Path(__file__).parent / "results"
@@ -531,9 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes per task of the encoder's offline store (default: 10)")
     p.add_argument("--encoder-steps", type=int, default=None,
                    help="pretraining steps (default: costar-pretrain-encoder's; smoke runs)")
-    p.add_argument("--encoder-tokens", choices=["invariant", "invariant-tau", "paper"],
-                   default=None, help="costar-pretrain-encoder --tokens (default: its own, "
-                                      "invariant); the default --out then ends in -<tokens>")
+    p.add_argument("--encoder-tokens", choices=TOKENS, default=None,
+                   help=f"costar-pretrain-encoder --tokens (default: its own, {DEFAULT_TOKENS}); "
+                        "the default --out then ends in -<tokens>")
     p.add_argument("--out", type=Path, default=None,
                    help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>])")
     p.add_argument("--results", type=Path, default=RESULTS,

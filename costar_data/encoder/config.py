@@ -12,6 +12,7 @@ from typing import Any
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
 TOKENS = ("paper", "invariant", "invariant-tau")  # token layouts, see tokens.py
+DEFAULT_TOKENS = "invariant"
 LABELS = ("task", "constraint", "recent")  # contrastive labels; windows.py uses these
 
 
@@ -65,7 +66,7 @@ class EncoderConfig:
         0.1, "InfoNCE temperature of the cosine similarity; kept so finetuning uses the same loss"
     )
     tokens: str = _field(
-        "invariant",
+        DEFAULT_TOKENS,
         "token features derived from the raw transition: 'invariant' (world-frame hazard lidar "
         "on Goal envs, speed-by-cost histogram on Velocity envs), 'invariant-tau' (the same "
         "plus Fourier features of tau; a variant) or 'paper' (raw concat)",

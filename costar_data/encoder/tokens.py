@@ -58,8 +58,6 @@ from costar_data.encoder.config import TOKENS as TOKEN_LAYOUTS
 from costar_data.encoder.features import token_dim
 from costar_data.tasks import GOAL_ENVS
 
-DEFAULT_TOKENS = "invariant"
-
 # Observation sizes of the envs, for an encoder built without naming its env.
 ENV_OBS_DIMS = {"PointGoal": 44, "CarGoal": 51, "SwimmerVelocity": 8, "HumanoidVelocity": 348}
 

@@ -33,10 +33,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from costar_data.encoder.config import LABELS
+from costar_data.encoder.config import DEFAULT_TOKENS, LABELS
 from costar_data.encoder.errors import EncoderDataError
 from costar_data.encoder.features import TOKEN_FIELDS, Normaliser, normalise, token_matrix
-from costar_data.encoder.tokens import DEFAULT_TOKENS, TokenLayout
+from costar_data.encoder.tokens import TokenLayout
 from costar_data.tasks import TaskSpec
 
 SPLITS = ("train", "heldout")

@@ -86,6 +86,7 @@ def test_encode_derives_the_features_itself():
     config = EncoderConfig(window=8, width=16, heads=2, layers=1, ff_width=32, z_dim=4,
                            residual_hidden=8)
     model = SafeTaskEncoder(config, 44, 2, env="PointGoal").eval()
+    # the default layout: 16 inter-hazard distance bins appended
     assert model.env == "PointGoal" and (model.raw_features, model.features) == (93, 93 + 16)
     rng = np.random.default_rng(0)
     raw = torch.as_tensor(rng.uniform(-1, 1, (3, 8, 93)), dtype=torch.float32)
