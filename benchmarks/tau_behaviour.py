@@ -5,7 +5,10 @@
     python benchmarks/conditioning.py behaviour ...          # the same, as part of conditioning
 
 For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder;
-``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``), each
+``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
+one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
+another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
+episode's first full window on), a z that knows the task but not the events after it), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
@@ -55,8 +58,13 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
          "lagrangian": RLConfig(crpo_step="lagrangian"),
          "pid-lagrangian": RLConfig(crpo_step="pid-lagrangian"),
          "pooled": RLConfig(constraint="pooled")}
-METHODS = {"mcrpo": ("mcrpo", False), "costar": ("costar", False),
-           "costar-tau": ("costar", True)}  # name → (LoopConfig.algo, tau_input)
+# name → the LoopConfig settings that make the method
+METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
+           "costar-tau": {"algo": "costar", "tau_input": True},
+           # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
+           # uninformative z (another env's), and COSTAR on a z held after the first window
+           "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
+           "costar-held": {"algo": "costar", "z_source": "held"}}
 TARGET_RHO = 0.8
 
 
@@ -74,9 +82,8 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
     run = root / f"{algo}-{rule}-s{seed}"
     if finished(run, args.steps):
         return run
-    loop_algo, tau_input = METHODS[algo]
-    cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, algo=loop_algo,
-                     tau_input=tau_input, env=args.env,
+    cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, **METHODS[algo],
+                     env=args.env,
                      suite="train", steps=args.steps, seed=seed, out=str(run),
                      resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
                      rl=RULES[rule])
@@ -144,7 +151,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
-    colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange"}
+    colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange",
+               "tau-other-z": "tab:green", "costar-held": "tab:purple"}
     for ax, mode in zip(axes, MODES, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
@@ -268,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     root = args.out / args.env
     root.mkdir(parents=True, exist_ok=True)
-    uses_encoder = any(METHODS[a][0] == "costar" for a in args.algos)
+    uses_encoder = any(METHODS[a]["algo"] == "costar" for a in args.algos)
     encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
     summaries, runs, changed = {}, {}, {}
     distance = RLConfig().distance
@@ -280,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"skipped {run}: not finished (run without --report-only to train)")
                     continue
                 run = _train(args, root, algo, rule, seed,
-                             encoder if METHODS[algo][0] == "costar" else None)
+                             encoder if METHODS[algo]["algo"] == "costar" else None)
                 runs[(algo, rule, seed)] = run
                 saved = load_checkpoint(run / CHECKPOINT_NAME)["config"]
                 trained_with = saved.get("encoder")

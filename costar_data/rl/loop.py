@@ -34,11 +34,12 @@ from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.rollout.context import Context, make_context
+from costar_data.rl.rollout.context import Context, ContextOptions, make_context
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
 from costar_data.rl.rollout.runner import TIMING_BUCKETS
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
 from costar_data.rl.rollout.worker import WorkerSpec, split_envs
+from costar_data.rl.rollout.z_sources import Z_SOURCES
 from costar_data.rl.run.checkpoint import (
     CHECKPOINT_NAME,
     RunCheckpointError,
@@ -103,13 +104,19 @@ class LoopConfig:
                                     "range (benchmarks/results/tau-extrapolation.md), but "
                                     "this did not make cost follow τ either "
                                     "(tau-behaviour-span-SwimmerVelocity.md)")
+    z_source: str = option("own", "COSTAR: own (z of each env's own window, the method); "
+                                  "the diagnostic controls of tau_behaviour.py: other-env "
+                                  "(each env acts on the next env's z: z's statistics, no "
+                                  "information on its own task) or held (z held from the "
+                                  "episode's first full window on; frozen encoder only)",
+                           Z_SOURCES)
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
 
     def __post_init__(self) -> None:
         choices = {"algo": ALGOS, "encoder_mode": ENCODER_MODES, "vector": VECTOR_MODES,
-                   "backend": BACKENDS}
+                   "backend": BACKENDS, "z_source": Z_SOURCES}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of "
@@ -122,6 +129,15 @@ class LoopConfig:
         if self.tau_input and self.algo != "costar":
             raise ValueError(f"tau_input: only --algo costar has a z to put τ beside "
                              f"(--algo {self.algo} acts on τ alone)")
+        if self.z_source != "own" and self.algo != "costar":
+            raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
+                             f"(--algo {self.algo} acts on τ alone)")
+        if self.z_source == "held" and self.encoder_mode != "frozen":
+            raise ValueError("z_source held: needs --encoder-mode frozen (a held z would be "
+                             "stale once finetuning changes the encoder)")
+        if self.z_source == "other-env" and self.envs // self.workers < 2:
+            raise ValueError(f"z_source other-env: needs at least 2 envs per rollout worker "
+                             f"(got --envs {self.envs} over {self.workers} worker(s))")
         if self.z_lag not in (0, 1):
             raise ValueError(f"z_lag {self.z_lag}: expected 0 (latest window) or 1 (one "
                              "transition older, encoded while the envs step)")
@@ -140,6 +156,11 @@ class LoopConfig:
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "rl"}
         out["rl"] = self.rl.to_dict()
         return out
+
+    @property
+    def context_options(self) -> ContextOptions:
+        """What the run's contexts (rollouts, evaluation curve, ``costar-eval``) are made with."""
+        return ContextOptions(self.z_lag, self.tau_input, self.z_source)
 
 
 @dataclass
@@ -218,7 +239,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
         else:
             finetuner = EncoderFinetuner(encoder, store, cfg.finetune_steps, cfg.finetune_lr,
                                          cfg.finetune_groups, cfg.seed)
-    context = make_context(cfg.envs, encoder, cfg.z_lag, cfg.tau_input)
+    context = make_context(cfg.envs, encoder, cfg.context_options)
 
     # --- policy and algorithm --------------------------------------------------------------------
     per_env = math.ceil(cfg.rl.steps_per_epoch / cfg.envs)
@@ -301,7 +322,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
                 t0 = time.perf_counter()
                 curve = evaluate_curve_point(ac, encoder, test_tasks, cfg.eval_episodes,
                                              cfg.seed + generation, cfg.max_episode_steps,
-                                             cfg.z_lag, cfg.tau_input)
+                                             cfg.context_options)
                 spent["eval"] = time.perf_counter() - t0
 
             # --- logs and checkpoint -------------------------------------------------------------
@@ -347,7 +368,7 @@ def _rollouts(cfg: LoopConfig, spec: WorkerSpec, ac: ActorCritic,
     # Actors on other nodes resolve the store path there: make it absolute here.
     spec = replace(spec, store=str(Path(cfg.store).resolve()))
     return RayRollouts(worker_specs(spec, split_envs(cfg.envs, cfg.workers)), ac, encoder,
-                       cfg.rl, cfg.threads, cfg.address, cfg.z_lag, cfg.tau_input)
+                       cfg.rl, cfg.threads, cfg.address, cfg.context_options)
 
 
 def config_from_dict(data: dict[str, Any]) -> LoopConfig:
@@ -355,5 +376,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data = dict(data)
     data.setdefault("z_lag", 0)  # runs from before z_lag acted on z of the latest window
     data.setdefault("tau_input", False)  # runs from before the [z, τ] context
+    data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

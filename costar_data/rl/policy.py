@@ -45,7 +45,7 @@ class TrainedPolicy:
 
     def context(self, num_envs: int) -> Context:
         """A fresh context of the kind the policy was trained with."""
-        return make_context(num_envs, self.encoder, self.config.z_lag, self.config.tau_input)
+        return make_context(num_envs, self.encoder, self.config.context_options)
 
 
 def load_policy(path: str | Path) -> TrainedPolicy:

@@ -106,6 +106,21 @@ def test_costar_with_tau_input_acts_on_z_and_tau(tmp_path, encoder_path):
         _cfg(tmp_path, algo="mcrpo", tau_input=True)
 
 
+@pytest.mark.parametrize("source", ["other-env", "held"])
+def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, encoder_path,
+                                                                    source):
+    train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
+               steps=EPOCH))
+    trained = load_policy(tmp_path / "run")
+    assert trained.config.z_source == source
+    assert type(trained.context(2)).__name__ == {"other-env": "OtherEnvZ", "held": "HeldZ"}[source]
+    with pytest.raises(ValueError, match="only --algo costar"):
+        _cfg(tmp_path, algo="mcrpo", z_source=source)
+    with pytest.raises(ValueError, match="held: needs --encoder-mode frozen"):
+        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="held",
+             encoder_mode="finetune")
+
+
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):
     cfg = _cfg(tmp_path, algo="costar", encoder=str(encoder_path), encoder_mode="finetune",
                finetune_steps=3, finetune_groups=2, suite="multi")

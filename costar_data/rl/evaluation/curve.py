@@ -17,7 +17,7 @@ import torch
 from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.episodes import EpisodeStats
 from costar_data.rl.networks import ActorCritic
-from costar_data.rl.rollout.context import make_context
+from costar_data.rl.rollout.context import DEFAULT_CONTEXT, ContextOptions, make_context
 from costar_data.rl.rollout.runner import EnvStepper, run_quota
 from costar_data.rl.rollout.vec_env import make_pinned_vector_env
 from costar_data.tasks import TaskSpec, suite
@@ -34,13 +34,13 @@ def curve_tasks(env: str, count: int) -> list[TaskSpec]:
 @torch.no_grad()
 def evaluate_curve_point(ac: ActorCritic, encoder: object | None, tasks: list[TaskSpec],
                          episodes: int, seed: int,
-                         max_episode_steps: int | None = None, z_lag: int = 0,
-                         tau_input: bool = False) -> dict[str, float]:
+                         max_episode_steps: int | None = None,
+                         options: ContextOptions = DEFAULT_CONTEXT) -> dict[str, float]:
     """Means over ``episodes`` deterministic episodes of each task (the normaliser is read,
-    not updated), with the context as the run computes it (``z_lag``, ``tau_input``)."""
+    not updated), with the context as the run computes it (``options``)."""
     pinned = [task for task in tasks for _ in range(episodes)]
     envs = make_pinned_vector_env(pinned, seed, max_episode_steps)
-    context = make_context(len(pinned), encoder, z_lag, tau_input)  # type: ignore[arg-type]
+    context = make_context(len(pinned), encoder, options)  # type: ignore[arg-type]
     stepper = EnvStepper(envs, ac, context, max_episode_steps or EPISODE_STEPS, "eval-curve")
     finished: list[EpisodeStats] = []
     try:

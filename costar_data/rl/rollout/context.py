@@ -8,7 +8,8 @@ normalises and embeds its token features), and the window keeps the prepared tok
 prepares N tokens instead of N·k; all envs' windows then go through the encoder in one batched call
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone, and ``ZTauContext``
-(COSTAR with ``--tau-input``) over both, [z, τ].
+(COSTAR with ``--tau-input``) over both, [z, τ]. ``rollout.z_sources`` holds the diagnostic
+views of z (``--z-source``) that take one thing out of it.
 
 With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
 the new windows to that thread and takes the z of the windows one transition older, so the
@@ -36,6 +37,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -43,6 +45,7 @@ import torch
 from torch import nn
 
 from costar_data.encoder.features import token_dim, token_matrix
+from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, z_view
 
 
 class _EncoderConfig(Protocol):
@@ -116,14 +119,29 @@ class _Method(nn.Module):
         return getattr(self.module, self.method)(*args)
 
 
-def make_context(num_envs: int, encoder: Encoder | None, lag: int = 0,
-                 tau_input: bool = False) -> Context:
-    """z of each env's window (COSTAR, ``encoder`` given; with ``tau_input``, [z, τ]) or its
-    τ (MCRPO/MCUP)."""
+@dataclass(frozen=True)
+class ContextOptions:
+    """How a COSTAR run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input`` and
+    ``z_source``); what every place that builds a run's context needs besides the encoder."""
+
+    z_lag: int = 0
+    tau_input: bool = False
+    z_source: str = "own"
+
+
+DEFAULT_CONTEXT = ContextOptions()  # COSTAR's z of each env's latest window, τ not beside it
+
+
+def make_context(num_envs: int, encoder: Encoder | None,
+                 options: ContextOptions = DEFAULT_CONTEXT) -> Context:
+    """z of each env's window (COSTAR, ``encoder`` given; with ``tau_input``, [z, τ]; with a
+    ``z_source`` other than ``own``, a diagnostic view of z: ``rollout.z_sources``) or its τ
+    (MCRPO/MCUP)."""
     if encoder is None:
         return ThresholdContext(num_envs)
-    window = WindowContext(num_envs, encoder, lag=lag)
-    return ZTauContext(window, ThresholdContext(num_envs)) if tau_input else window
+    window = z_view(WindowContext(num_envs, encoder, lag=options.z_lag), options.z_source,
+                    options.z_lag)
+    return ZTauContext(window, ThresholdContext(num_envs)) if options.tau_input else window
 
 
 class ThresholdContext:
@@ -284,7 +302,8 @@ class ZTauContext:
     did not make COSTAR's cost follow τ (tau-behaviour-span-SwimmerVelocity.md): a variant.
     """
 
-    def __init__(self, window: WindowContext, threshold: ThresholdContext) -> None:
+    def __init__(self, window: WindowContext | OtherEnvZ | HeldZ,
+                 threshold: ThresholdContext) -> None:
         self.window, self.threshold = window, threshold
         self.dim = window.dim + threshold.dim
 
@@ -310,4 +329,4 @@ class ZTauContext:
         self.window.settle()
 
 
-Context = WindowContext | ThresholdContext | ZTauContext
+Context = WindowContext | OtherEnvZ | HeldZ | ThresholdContext | ZTauContext

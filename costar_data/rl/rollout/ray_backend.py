@@ -29,7 +29,7 @@ from costar_data.cluster import connect, first_line, import_ray, is_private
 from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import SegmentPaths, StepObserver
-from costar_data.rl.rollout.context import Encoder, make_context
+from costar_data.rl.rollout.context import DEFAULT_CONTEXT, ContextOptions, Encoder, make_context
 from costar_data.rl.rollout.worker import EpochRollouts, RolloutWorker, WorkerEpoch, WorkerSpec
 
 # Seconds a finished run gives its actors to close their envs before they are killed.
@@ -44,12 +44,12 @@ class _RolloutActor:
     """The Ray actor around one :class:`RolloutWorker` (its own policy and encoder copies)."""
 
     def __init__(self, spec: WorkerSpec, dims: dict[str, int], rl: RLConfig,
-                 encoder: Encoder | None, threads: int, z_lag: int,
-                 tau_input: bool = False) -> None:
+                 encoder: Encoder | None, threads: int,
+                 options: ContextOptions = DEFAULT_CONTEXT) -> None:
         torch.set_num_threads(threads)
         self.spec, self.encoder = spec, encoder
         ac = ActorCritic(dims["obs"], dims["context"], dims["act"], rl)
-        context = make_context(spec.num_envs, encoder, z_lag, tau_input)
+        context = make_context(spec.num_envs, encoder, options)
         self.worker = RolloutWorker(spec, ac, context, track_norm=True)
 
     def open_segment(self, generation: int, encoder_hash: str | None) -> SegmentPaths:
@@ -87,8 +87,8 @@ class RayRollouts:
     """
 
     def __init__(self, specs: Sequence[WorkerSpec], ac: ActorCritic, encoder: Any | None,
-                 rl: RLConfig, threads: int, address: str, z_lag: int = 0,
-                 tau_input: bool = False) -> None:
+                 rl: RLConfig, threads: int, address: str,
+                 options: ContextOptions = DEFAULT_CONTEXT) -> None:
         private = is_private(address)
         self.ray = ray = import_ray(private)
         self.ac, self.encoder = ac, encoder
@@ -96,7 +96,7 @@ class RayRollouts:
         self._encoder_dirty = False  # the actors start with the encoder as it is now
         dims = {"obs": ac.obs_dim, "context": ac.context_dim, "act": ac.act_dim}
         actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RolloutActor)
-        self.actors = [actor.remote(spec, dims, rl, encoder, threads, z_lag, tau_input)
+        self.actors = [actor.remote(spec, dims, rl, encoder, threads, options)
                        for spec in specs]
 
     def _lost(self, worker: int, generation: int,

@@ -12,12 +12,14 @@ from costar_data.encoder.config import EncoderConfig
 from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.rl.rollout.context import (
+    ContextOptions,
     ThresholdContext,
     TracedCalls,
     WindowContext,
     ZTauContext,
     make_context,
 )
+from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ
 
 OBS, ACT = 3, 2
 
@@ -103,7 +105,7 @@ def test_threshold_context_follows_the_task():
 def test_z_tau_context_puts_the_task_tau_beside_z():
     k, n = 4, 3
     window_only = WindowContext(n, FakeEncoder(k))
-    ctx = make_context(n, FakeEncoder(k), tau_input=True)
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(tau_input=True))
     assert isinstance(ctx, ZTauContext) and ctx.dim == 3 + 1
     rng = np.random.default_rng(0)
     for c in (ctx, window_only):
@@ -122,6 +124,51 @@ def test_z_tau_context_puts_the_task_tau_beside_z():
     np.testing.assert_array_equal(value[:, :3], window_only.value().numpy())
     assert value[1, 0] == 0.0  # the ended episode's window is empty again
     np.testing.assert_array_equal(value[:, 3], [20.0, 40.0, 30.0])
+
+
+def _costs(n: int, t: int) -> dict[str, np.ndarray]:
+    """One step whose cost is (t + 1) · (env index + 1): every env's window is its own."""
+    step = _step(np.random.default_rng(t), n, t)
+    step["cost"] = (t + 1.0) * np.arange(1, n + 1)
+    return step
+
+
+def test_other_env_z_is_the_next_envs_z():
+    k, n = 4, 3
+    own = WindowContext(n, FakeEncoder(k))
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(z_source="other-env"))
+    assert isinstance(ctx, OtherEnvZ) and ctx.dim == own.dim
+    for c in (ctx, own):
+        c.begin(np.full(n, 25.0))
+    for t in range(5):
+        for c in (ctx, own):
+            c.observe(**_costs(n, t))
+        z, mine = ctx.value().numpy(), own.value().numpy()
+        np.testing.assert_array_equal(z, mine[[1, 2, 0]])
+        assert not np.array_equal(z[:, 1], mine[:, 1])  # no env sees its own costs
+    with pytest.raises(ValueError, match="at least 2 envs"):
+        make_context(1, FakeEncoder(k), ContextOptions(z_source="other-env"))
+
+
+def test_held_z_stops_moving_once_the_window_is_full_until_the_episode_ends():
+    k, n = 4, 2
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(z_source="held"))
+    assert isinstance(ctx, HeldZ)
+    ctx.begin(np.full(n, 25.0))
+    for t in range(k):  # the window fills: z moves as the own one does
+        ctx.observe(**_costs(n, t))
+        assert ctx.value()[0, 0] == t + 1
+    full = ctx.value().clone()
+    np.testing.assert_array_equal(full[:, 1].numpy(), [10.0, 20.0])  # costs 1..4, 2..8
+    for t in range(k, k + 3):  # later events: z stays the first full window's
+        ctx.observe(**_costs(n, t))
+        np.testing.assert_array_equal(ctx.value().numpy(), full.numpy())
+    ctx.end_episodes(np.array([True, False]), np.full(n, 25.0))
+    np.testing.assert_array_equal(ctx.value()[0].numpy(), 0.0)  # a new episode: empty z
+    ctx.observe(**_costs(n, 9))
+    z = ctx.value().numpy()
+    assert z[0, 0] == 1 and z[0, 1] == 10.0  # moving again, from its new window
+    np.testing.assert_array_equal(z[1], full[1].numpy())
 
 
 @pytest.fixture

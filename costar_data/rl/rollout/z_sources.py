@@ -1,0 +1,120 @@
+"""Diagnostic z sources: what the policy sees in place of each env's own, current z.
+
+COSTAR's default context is z of each env's own last k transitions, recomputed every step
+(:class:`~costar_data.rl.rollout.context.WindowContext`). Two views of that same context take
+one thing out of z, so a run can show which part of z the policy's behaviour depends on
+(``costar-finetune --z-source``, benchmarks/tau_behaviour.py):
+
+- :class:`OtherEnvZ` (``other-env``): env i acts on env i+1's z. Every env draws its task per
+  episode on its own, so that z has the statistics of z (the same encoder on the same suite's
+  windows) and no information about env i's task or its recent events. With ``--tau-input``
+  this is MCRPO given an uninformative z beside τ. (In ``costar-eval`` every env runs the task
+  being evaluated, so the neighbour's z is of the same task; a policy trained on this control
+  learned z to be unrelated to its own task, so that z is still noise to it.)
+- :class:`HeldZ` (``held``): each env's z is held from the first step its window is full (k
+  transitions into the episode) to the episode's end. It still carries the task (τ, and the
+  cost function before the first switch) and no longer the events after the first k steps.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:  # context.py builds these views: no import back at run time
+    from costar_data.rl.rollout.context import WindowContext
+
+Z_SOURCES = ("own", "other-env", "held")
+
+
+class _WindowView:
+    """The :class:`WindowContext` interface, delegated; subclasses change ``value``."""
+
+    def __init__(self, window: WindowContext) -> None:
+        self.window = window
+        self.dim = window.dim
+        self.num_envs = int(window.tokens.shape[0])
+
+    def begin(self, thresholds: np.ndarray) -> None:
+        self.window.begin(thresholds)
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        self.window.observe(obs, action, reward, next_obs, cost, threshold)
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
+        self.window.end_episodes(done, thresholds)
+
+    def value(self) -> torch.Tensor:
+        return self.window.value()
+
+    def refresh(self) -> None:
+        self.window.refresh()
+
+    def settle(self) -> None:
+        self.window.settle()
+
+
+class OtherEnvZ(_WindowView):
+    """Env i's context is env (i + 1) mod N's z (``--z-source other-env``)."""
+
+    def __init__(self, window: WindowContext) -> None:
+        super().__init__(window)
+        if self.num_envs < 2:
+            raise ValueError(f"z_source other-env: needs at least 2 envs to take another env's "
+                             f"z (got {self.num_envs})")
+
+    def value(self) -> torch.Tensor:
+        return torch.roll(self.window.value(), shifts=-1, dims=0)
+
+
+class HeldZ(_WindowView):
+    """Each env's z, held from its episode's first full window on (``--z-source held``).
+
+    ``lag``: the window's ``lag``; with 1, the z of the first full window arrives one
+    transition later, and that is the z held."""
+
+    def __init__(self, window: WindowContext, lag: int) -> None:
+        super().__init__(window)
+        self.hold_at = window.k + lag  # transitions into the episode when z is held
+        self.steps = np.zeros(self.num_envs, np.int64)
+        self.held = window.value()
+
+    def begin(self, thresholds: np.ndarray) -> None:
+        super().begin(thresholds)
+        self.steps[:] = 0
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        super().observe(obs, action, reward, next_obs, cost, threshold)
+        self.steps += 1
+        now = torch.from_numpy(self.steps == self.hold_at)
+        if now.any():
+            self.held[now] = self.window.value()[now]
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
+        super().end_episodes(done, thresholds)
+        self.steps[np.asarray(done, bool)] = 0
+
+    def value(self) -> torch.Tensor:
+        z = self.window.value()
+        held = torch.from_numpy(self.steps >= self.hold_at)
+        z[held] = self.held[held]
+        return z
+
+    def refresh(self) -> None:
+        raise RuntimeError("z_source held: the held z would be stale after the encoder's "
+                           "weights change (use --encoder-mode frozen)")
+
+
+def z_view(window: WindowContext, source: str, lag: int) -> WindowContext | OtherEnvZ | HeldZ:
+    """The context ``source`` names over ``window``."""
+    if source == "own":
+        return window
+    if source == "other-env":
+        return OtherEnvZ(window)
+    if source == "held":
+        return HeldZ(window, lag)
+    raise ValueError(f"z_source {source!r}: expected one of {', '.join(Z_SOURCES)}")
