@@ -25,6 +25,7 @@ from costar_data.rl.cli import main as finetune_main
 from costar_data.rl.config import RLConfig
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.rl.networks import ActorCritic
+from costar_data.rl.rollout.context import ContextOptions
 from costar_data.rl.rollout.ray_backend import RolloutWorkerLostError, _RolloutActor
 from costar_data.rl.rollout.worker import WorkerEpoch, WorkerSpec, split_envs
 from costar_data.rl.run.checkpoint import PENDING_NAME, load_checkpoint
@@ -112,7 +113,7 @@ def test_a_rollout_actor_acts_with_the_weights_it_is_sent(tmp_path: Path,
                       first_env=1, num_envs=2, steps=50, seed=3, start_epoch=0, vector="sync",
                       max_episode_steps=EPISODE, policy_id="costar:test")
     actor = _RolloutActor(spec, {"obs": 44, "context": 4, "act": 2}, rl, encoder, threads=1,
-                          z_lag=1)
+                          options=ContextOptions(z_lag=1))
     policy = ActorCritic(44, 4, 2, rl)
     new_encoder = load(encoder_path)
     with torch.no_grad():

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 
 from costar_data.encoder.features import token_dim, token_matrix
-from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, z_view
+from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, ZWindow, z_view
 
 
 class _EncoderConfig(Protocol):
@@ -302,7 +302,7 @@ class ZTauContext:
     did not make COSTAR's cost follow τ (tau-behaviour-span-SwimmerVelocity.md): a variant.
     """
 
-    def __init__(self, window: WindowContext | OtherEnvZ | HeldZ,
+    def __init__(self, window: ZWindow,
                  threshold: ThresholdContext) -> None:
         self.window, self.threshold = window, threshold
         self.dim = window.dim + threshold.dim

@@ -18,21 +18,40 @@ one thing out of z, so a run can show which part of z the policy's behaviour dep
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import torch
 
-if TYPE_CHECKING:  # context.py builds these views: no import back at run time
-    from costar_data.rl.rollout.context import WindowContext
-
 Z_SOURCES = ("own", "other-env", "held")
+
+
+class ZWindow(Protocol):
+    """What a view needs of ``context.WindowContext``, which builds the views (``make_context``):
+    named here, not imported, so the two modules do not import each other."""
+
+    k: int
+    dim: int
+    tokens: np.ndarray
+
+    def begin(self, thresholds: np.ndarray) -> None: ...
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None: ...
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None: ...
+
+    def value(self) -> torch.Tensor: ...
+
+    def refresh(self) -> None: ...
+
+    def settle(self) -> None: ...
 
 
 class _WindowView:
     """The :class:`WindowContext` interface, delegated; subclasses change ``value``."""
 
-    def __init__(self, window: WindowContext) -> None:
+    def __init__(self, window: ZWindow) -> None:
         self.window = window
         self.dim = window.dim
         self.num_envs = int(window.tokens.shape[0])
@@ -60,7 +79,7 @@ class _WindowView:
 class OtherEnvZ(_WindowView):
     """Env i's context is env (i + 1) mod N's z (``--z-source other-env``)."""
 
-    def __init__(self, window: WindowContext) -> None:
+    def __init__(self, window: ZWindow) -> None:
         super().__init__(window)
         if self.num_envs < 2:
             raise ValueError(f"z_source other-env: needs at least 2 envs to take another env's "
@@ -76,7 +95,7 @@ class HeldZ(_WindowView):
     ``lag``: the window's ``lag``; with 1, the z of the first full window arrives one
     transition later, and that is the z held."""
 
-    def __init__(self, window: WindowContext, lag: int) -> None:
+    def __init__(self, window: ZWindow, lag: int) -> None:
         super().__init__(window)
         self.hold_at = window.k + lag  # transitions into the episode when z is held
         self.steps = np.zeros(self.num_envs, np.int64)
@@ -109,7 +128,7 @@ class HeldZ(_WindowView):
                            "weights change (use --encoder-mode frozen)")
 
 
-def z_view(window: WindowContext, source: str, lag: int) -> WindowContext | OtherEnvZ | HeldZ:
+def z_view(window: ZWindow, source: str, lag: int) -> ZWindow:
     """The context ``source`` names over ``window``."""
     if source == "own":
         return window
