@@ -45,7 +45,7 @@ import torch
 from torch import nn
 
 from costar_data.encoder.features import token_dim, token_matrix
-from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, ZWindow, z_view
+from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, WindowView, ZWindow, z_view
 
 
 class _EncoderConfig(Protocol):
@@ -293,7 +293,7 @@ class WindowContext:
         self._z[empty] = self._empty_z
 
 
-class ZTauContext:
+class ZTauContext(WindowView):
     """Context = [z, τ]: COSTAR's z with the task's τ itself beside it (``--tau-input``).
 
     z reads τ from the window's tokens through a contrastively trained encoder, which orders τ
@@ -302,31 +302,21 @@ class ZTauContext:
     did not make COSTAR's cost follow τ (tau-behaviour-span-SwimmerVelocity.md): a variant.
     """
 
-    def __init__(self, window: ZWindow,
-                 threshold: ThresholdContext) -> None:
-        self.window, self.threshold = window, threshold
+    def __init__(self, window: ZWindow, threshold: ThresholdContext) -> None:
+        super().__init__(window)
+        self.threshold = threshold
         self.dim = window.dim + threshold.dim
 
     def begin(self, thresholds: np.ndarray) -> None:
-        self.window.begin(thresholds)
+        super().begin(thresholds)
         self.threshold.begin(thresholds)
 
-    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
-                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
-        self.window.observe(obs, action, reward, next_obs, cost, threshold)
-
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
-        self.window.end_episodes(done, thresholds)
+        super().end_episodes(done, thresholds)
         self.threshold.end_episodes(done, thresholds)
 
     def value(self) -> torch.Tensor:
         return torch.cat([self.window.value(), self.threshold.value()], dim=-1)
-
-    def refresh(self) -> None:
-        self.window.refresh()
-
-    def settle(self) -> None:
-        self.window.settle()
 
 
 Context = WindowContext | OtherEnvZ | HeldZ | ThresholdContext | ZTauContext

@@ -48,8 +48,9 @@ class ZWindow(Protocol):
     def settle(self) -> None: ...
 
 
-class _WindowView:
-    """The :class:`WindowContext` interface, delegated; subclasses change ``value``."""
+class WindowView:
+    """The :class:`WindowContext` interface, delegated; subclasses change what they must
+    (``value``, and what they track per episode; ``context.ZTauContext`` adds τ)."""
 
     def __init__(self, window: ZWindow) -> None:
         self.window = window
@@ -76,7 +77,7 @@ class _WindowView:
         self.window.settle()
 
 
-class OtherEnvZ(_WindowView):
+class OtherEnvZ(WindowView):
     """Env i's context is env (i + 1) mod N's z (``--z-source other-env``)."""
 
     def __init__(self, window: ZWindow) -> None:
@@ -89,7 +90,7 @@ class OtherEnvZ(_WindowView):
         return torch.roll(self.window.value(), shifts=-1, dims=0)
 
 
-class HeldZ(_WindowView):
+class HeldZ(WindowView):
     """Each env's z, held from its episode's first full window on (``--z-source held``).
 
     ``lag``: the window's ``lag``; with 1, the z of the first full window arrives one
