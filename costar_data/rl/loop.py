@@ -138,6 +138,10 @@ class LoopConfig:
         if self.z_source == "other-env" and self.envs // self.workers < 2:
             raise ValueError(f"z_source other-env: needs at least 2 envs per rollout worker "
                              f"(got --envs {self.envs} over {self.workers} worker(s))")
+        if (self.z_source == "other-env" and self.eval_every
+                and self.eval_tasks * self.eval_episodes < 2):
+            raise ValueError("z_source other-env: the evaluation curve needs at least 2 envs "
+                             "(--eval-tasks × --eval-episodes >= 2, or --eval-every 0)")
         if self.z_lag not in (0, 1):
             raise ValueError(f"z_lag {self.z_lag}: expected 0 (latest window) or 1 (one "
                              "transition older, encoded while the envs step)")

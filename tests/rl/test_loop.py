@@ -116,6 +116,9 @@ def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, en
     assert type(trained.context(2)).__name__ == {"other-env": "OtherEnvZ", "held": "HeldZ"}[source]
     with pytest.raises(ValueError, match="only --algo costar"):
         _cfg(tmp_path, algo="mcrpo", z_source=source)
+    with pytest.raises(ValueError, match="evaluation curve needs at least 2 envs"):
+        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="other-env",
+             eval_tasks=1, eval_episodes=1)
     with pytest.raises(ValueError, match="held: needs --encoder-mode frozen"):
         _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="held",
              encoder_mode="finetune")
