@@ -8,7 +8,9 @@ For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen 
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
-episode's first full window on), a z that knows the task but not the events after it), each
+episode's first full window on), a z that knows the task but not the events after it), and a
+candidate, ``costar-moved``, CRPO on (s, z held and held anew where it moves farther than
+``costar-finetune --z-hold-radius``, 2.0: it follows a switch of the cost function), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
@@ -64,7 +66,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
-           "costar-held": {"algo": "costar", "z_source": "held"}}
+           "costar-held": {"algo": "costar", "z_source": "held"},
+           # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
+           "costar-moved": {"algo": "costar", "z_source": "held-until-moved"}}
 TARGET_RHO = 0.8
 
 

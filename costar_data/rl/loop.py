@@ -108,8 +108,18 @@ class LoopConfig:
                                   "the diagnostic controls of tau_behaviour.py: other-env "
                                   "(each env acts on the next env's z: z's statistics, no "
                                   "information on its own task) or held (z held from the "
-                                  "episode's first full window on; frozen encoder only)",
+                                  "episode's first full window on; frozen encoder only); the "
+                                  "candidate held-until-moved (held, and held anew where the "
+                                  "env's z moves more than --z-hold-radius from it: follows a "
+                                  "switch, hides smaller within-constraint movement; frozen "
+                                  "encoder only)",
                            Z_SOURCES)
+    z_hold_radius: float = option(2.0, "COSTAR, --z-source held-until-moved: how far (Euclidean, "
+                                       "in z's units) z must move from the held z to be held "
+                                       "anew; 2.0 lies above the 98th percentile of the "
+                                       "within-constraint movement and below the 10th of the "
+                                       "movement 64 steps after a switch, for the Fourier-τ "
+                                       "PointGoal encoder on its offline store")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -132,9 +142,9 @@ class LoopConfig:
         if self.z_source != "own" and self.algo != "costar":
             raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
                              f"(--algo {self.algo} acts on τ alone)")
-        if self.z_source == "held" and self.encoder_mode != "frozen":
-            raise ValueError("z_source held: needs --encoder-mode frozen (a held z would be "
-                             "stale once finetuning changes the encoder)")
+        if self.z_source.startswith("held") and self.encoder_mode != "frozen":
+            raise ValueError(f"z_source {self.z_source}: needs --encoder-mode frozen (a held z "
+                             "would be stale once finetuning changes the encoder)")
         if self.z_source == "other-env" and self.envs // self.workers < 2:
             raise ValueError(f"z_source other-env: needs at least 2 envs per rollout worker "
                              f"(got --envs {self.envs} over {self.workers} worker(s))")
@@ -142,6 +152,8 @@ class LoopConfig:
                 and self.eval_tasks * self.eval_episodes < 2):
             raise ValueError("z_source other-env: the evaluation curve needs at least 2 envs "
                              "(--eval-tasks × --eval-episodes >= 2, or --eval-every 0)")
+        if not self.z_hold_radius > 0:
+            raise ValueError(f"z_hold_radius {self.z_hold_radius}: expected a distance > 0")
         if self.z_lag not in (0, 1):
             raise ValueError(f"z_lag {self.z_lag}: expected 0 (latest window) or 1 (one "
                              "transition older, encoded while the envs step)")
@@ -164,7 +176,7 @@ class LoopConfig:
     @property
     def context_options(self) -> ContextOptions:
         """What the run's contexts (rollouts, evaluation curve, ``costar-eval``) are made with."""
-        return ContextOptions(self.z_lag, self.tau_input, self.z_source)
+        return ContextOptions(self.z_lag, self.tau_input, self.z_source, self.z_hold_radius)
 
 
 @dataclass
@@ -381,5 +393,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("z_lag", 0)  # runs from before z_lag acted on z of the latest window
     data.setdefault("tau_input", False)  # runs from before the [z, τ] context
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
+    data.setdefault("z_hold_radius", 2.0)  # runs from before held-until-moved
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

@@ -106,14 +106,15 @@ def test_costar_with_tau_input_acts_on_z_and_tau(tmp_path, encoder_path):
         _cfg(tmp_path, algo="mcrpo", tau_input=True)
 
 
-@pytest.mark.parametrize("source", ["other-env", "held"])
+@pytest.mark.parametrize("source", ["other-env", "held", "held-until-moved"])
 def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, encoder_path,
                                                                     source):
     train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
                steps=EPOCH))
     trained = load_policy(tmp_path / "run")
     assert trained.config.z_source == source
-    assert type(trained.context(2)).__name__ == {"other-env": "OtherEnvZ", "held": "HeldZ"}[source]
+    assert type(trained.context(2)).__name__ == {"other-env": "OtherEnvZ", "held": "HeldZ",
+                                               "held-until-moved": "HeldUntilMovedZ"}[source]
     with pytest.raises(ValueError, match="only --algo costar"):
         _cfg(tmp_path, algo="mcrpo", z_source=source)
     with pytest.raises(ValueError, match="evaluation curve needs at least 2 envs"):
@@ -122,6 +123,9 @@ def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, en
     with pytest.raises(ValueError, match="held: needs --encoder-mode frozen"):
         _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="held",
              encoder_mode="finetune")
+    with pytest.raises(ValueError, match=r"z_hold_radius -1.0: expected a distance > 0"):
+        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
+             z_hold_radius=-1.0)
 
 
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):

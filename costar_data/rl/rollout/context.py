@@ -121,12 +121,14 @@ class _Method(nn.Module):
 
 @dataclass(frozen=True)
 class ContextOptions:
-    """How a COSTAR run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input`` and
-    ``z_source``); what every place that builds a run's context needs besides the encoder."""
+    """How a COSTAR run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input``,
+    ``z_source`` and ``z_hold_radius``); what every place that builds a run's context needs
+    besides the encoder."""
 
     z_lag: int = 0
     tau_input: bool = False
     z_source: str = "own"
+    z_hold_radius: float = 2.0
 
 
 DEFAULT_CONTEXT = ContextOptions()  # COSTAR's z of each env's latest window, τ not beside it
@@ -140,7 +142,7 @@ def make_context(num_envs: int, encoder: Encoder | None,
     if encoder is None:
         return ThresholdContext(num_envs)
     window = z_view(WindowContext(num_envs, encoder, lag=options.z_lag), options.z_source,
-                    options.z_lag)
+                    options.z_lag, options.z_hold_radius)
     return ZTauContext(window, ThresholdContext(num_envs)) if options.tau_input else window
 
 

@@ -14,6 +14,11 @@ one thing out of z, so a run can show which part of z the policy's behaviour dep
 - :class:`HeldZ` (``held``): each env's z is held from the first step its window is full (k
   transitions into the episode) to the episode's end. It still carries the task (τ, and the
   cost function before the first switch) and no longer the events after the first k steps.
+- :class:`HeldUntilMovedZ` (``held-until-moved``): held as ``held``, and held anew wherever the
+  env's own z has moved more than a radius from the held one. A candidate rather than a
+  control: it follows a switch of the cost function (z of a new constraint lies farther away)
+  and hides the smaller within-constraint movement, most of which is the window's recent cost
+  (benchmarks/results/z-content-PointGoal.md).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-Z_SOURCES = ("own", "other-env", "held")
+Z_SOURCES = ("own", "other-env", "held", "held-until-moved")
 
 
 class ZWindow(Protocol):
@@ -125,16 +130,39 @@ class HeldZ(WindowView):
         return z
 
     def refresh(self) -> None:
-        raise RuntimeError("z_source held: the held z would be stale after the encoder's "
-                           "weights change (use --encoder-mode frozen)")
+        raise RuntimeError("z_source held / held-until-moved: the held z would be stale after "
+                           "the encoder's weights change (use --encoder-mode frozen)")
 
 
-def z_view(window: ZWindow, source: str, lag: int) -> ZWindow:
-    """The context ``source`` names over ``window``."""
+class HeldUntilMovedZ(HeldZ):
+    """Each env's z held as in :class:`HeldZ`, and held anew from the step its own z lies more
+    than ``radius`` (Euclidean, in z's units) from the held z (``--z-source held-until-moved``,
+    ``--z-hold-radius``)."""
+
+    def __init__(self, window: ZWindow, lag: int, radius: float) -> None:
+        if not radius > 0:
+            raise ValueError(f"z_hold_radius {radius}: expected a distance > 0")
+        super().__init__(window, lag)
+        self.radius = radius
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        super().observe(obs, action, reward, next_obs, cost, threshold)
+        z = self.window.value()
+        moved = torch.from_numpy(self.steps > self.hold_at) & (
+            torch.linalg.vector_norm(z - self.held, dim=-1) > self.radius)
+        if moved.any():
+            self.held[moved] = z[moved]
+
+
+def z_view(window: ZWindow, source: str, lag: int, radius: float) -> ZWindow:
+    """The context ``source`` names over ``window`` (``radius``: ``held-until-moved``'s)."""
     if source == "own":
         return window
     if source == "other-env":
         return OtherEnvZ(window)
     if source == "held":
         return HeldZ(window, lag)
+    if source == "held-until-moved":
+        return HeldUntilMovedZ(window, lag, radius)
     raise ValueError(f"z_source {source!r}: expected one of {', '.join(Z_SOURCES)}")

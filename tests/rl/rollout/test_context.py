@@ -19,7 +19,7 @@ from costar_data.rl.rollout.context import (
     ZTauContext,
     make_context,
 )
-from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ
+from costar_data.rl.rollout.z_sources import HeldUntilMovedZ, HeldZ, OtherEnvZ
 
 OBS, ACT = 3, 2
 
@@ -169,6 +169,31 @@ def test_held_z_stops_moving_once_the_window_is_full_until_the_episode_ends():
     z = ctx.value().numpy()
     assert z[0, 0] == 1 and z[0, 1] == 10.0  # moving again, from its new window
     np.testing.assert_array_equal(z[1], full[1].numpy())
+
+
+def test_held_until_moved_z_is_held_anew_only_where_z_moves_past_the_radius():
+    k, n = 4, 2
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(z_source="held-until-moved",
+                                                         z_hold_radius=2.5))
+    assert isinstance(ctx, HeldUntilMovedZ)
+    ctx.begin(np.full(n, 25.0))
+    # env 0: cost 1, then 3 from step k on (a new constraint); env 1: 1 and 1.5 by turns
+    costs = [(1.0, 1.0), (1.0, 1.5), (1.0, 1.0), (1.0, 1.5), (3.0, 1.0), (3.0, 1.5), (3.0, 1.0)]
+    seen = []
+    for t, cost in enumerate(costs):
+        step = _step(np.random.default_rng(t), n, t)
+        step["cost"] = np.array(cost)
+        ctx.observe(**step)
+        seen.append(ctx.value().numpy().copy())
+    first = seen[k - 1]  # held: the first full window, (4, sum of costs, last cost)
+    np.testing.assert_array_equal(first, [[4, 4, 1], [4, 5, 1.5]])
+    # env 0 moved by |(0, 2, 2)| > 2.5: held anew; then by |(0, 2, 0)| < 2.5: kept; then by 4
+    np.testing.assert_array_equal([z[0] for z in seen[k:]], [[4, 6, 3], [4, 6, 3], [4, 10, 3]])
+    for z in seen[k:]:  # env 1's z moves by 0.5 each step, within the radius: hidden
+        np.testing.assert_array_equal(z[1], first[1])
+    with pytest.raises(ValueError, match=r"z_hold_radius 0.0: expected a distance > 0"):
+        make_context(n, FakeEncoder(k), ContextOptions(z_source="held-until-moved",
+                                                       z_hold_radius=0.0))
 
 
 @pytest.fixture
