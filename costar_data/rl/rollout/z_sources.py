@@ -14,8 +14,9 @@ one thing out of z, so a run can show which part of z the policy's behaviour dep
 - :class:`HeldZ` (``held``): each env's z is held from the first step its window is full (k
   transitions into the episode) to the episode's end. It still carries the task (τ, and the
   cost function before the first switch) and no longer the events after the first k steps.
-- :class:`HeldUntilMovedZ` (``held-until-moved``): held as ``held``, and held anew wherever the
-  env's own z has moved more than a radius from the held one. A candidate rather than a
+- :class:`HeldUntilMovedZ` (``held-until-moved``): held as ``held``; where the env's own z
+  moves more than a radius from the held one, it follows that z for k steps and is held anew
+  (its window then lies after the move). A candidate rather than a
   control: it follows a switch of the cost function (z of a new constraint lies farther away)
   and hides the smaller within-constraint movement, most of which is the window's recent cost
   (benchmarks/results/z-content-PointGoal.md).
@@ -103,13 +104,15 @@ class HeldZ(WindowView):
 
     def __init__(self, window: ZWindow, lag: int) -> None:
         super().__init__(window)
-        self.hold_at = window.k + lag  # transitions into the episode when z is held
+        self.first_hold = window.k + lag  # transitions into the episode when z is first held
+        self.hold_at = np.full(self.num_envs, self.first_hold, np.int64)
         self.steps = np.zeros(self.num_envs, np.int64)
         self.held = window.value()
 
     def begin(self, thresholds: np.ndarray) -> None:
         super().begin(thresholds)
         self.steps[:] = 0
+        self.hold_at[:] = self.first_hold
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
@@ -121,7 +124,9 @@ class HeldZ(WindowView):
 
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
         super().end_episodes(done, thresholds)
-        self.steps[np.asarray(done, bool)] = 0
+        done = np.asarray(done, bool)
+        self.steps[done] = 0
+        self.hold_at[done] = self.first_hold
 
     def value(self) -> torch.Tensor:
         z = self.window.value()
@@ -135,24 +140,26 @@ class HeldZ(WindowView):
 
 
 class HeldUntilMovedZ(HeldZ):
-    """Each env's z held as in :class:`HeldZ`, and held anew from the step its own z lies more
-    than ``radius`` (Euclidean, in z's units) from the held z (``--z-source held-until-moved``,
-    ``--z-hold-radius``)."""
+    """Each env's z held as in :class:`HeldZ`; from a step its own z lies more than ``radius``
+    (Euclidean, in z's units) from the held z, it follows its own z again for k steps, until
+    the window holds only transitions since then, and is held anew (``--z-source
+    held-until-moved``, ``--z-hold-radius``). Holding at once would keep a z of a window that
+    straddles the switch."""
 
     def __init__(self, window: ZWindow, lag: int, radius: float) -> None:
         if not radius > 0:
             raise ValueError(f"z_hold_radius {radius}: expected a distance > 0")
         super().__init__(window, lag)
         self.radius = radius
+        self.k = window.k
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
         super().observe(obs, action, reward, next_obs, cost, threshold)
-        z = self.window.value()
-        moved = torch.from_numpy(self.steps > self.hold_at) & (
-            torch.linalg.vector_norm(z - self.held, dim=-1) > self.radius)
-        if moved.any():
-            self.held[moved] = z[moved]
+        moved = (self.steps >= self.hold_at) & (
+            torch.linalg.vector_norm(self.window.value() - self.held, dim=-1) > self.radius
+        ).numpy()
+        self.hold_at[moved] = self.steps[moved] + self.k
 
 
 def z_view(window: ZWindow, source: str, lag: int, radius: float) -> ZWindow:

@@ -171,14 +171,15 @@ def test_held_z_stops_moving_once_the_window_is_full_until_the_episode_ends():
     np.testing.assert_array_equal(z[1], full[1].numpy())
 
 
-def test_held_until_moved_z_is_held_anew_only_where_z_moves_past_the_radius():
+def test_held_until_moved_z_follows_its_own_z_for_k_steps_after_a_move_then_holds_again():
     k, n = 4, 2
     ctx = make_context(n, FakeEncoder(k), ContextOptions(z_source="held-until-moved",
                                                          z_hold_radius=2.5))
     assert isinstance(ctx, HeldUntilMovedZ)
     ctx.begin(np.full(n, 25.0))
-    # env 0: cost 1, then 3 from step k on (a new constraint); env 1: 1 and 1.5 by turns
-    costs = [(1.0, 1.0), (1.0, 1.5), (1.0, 1.0), (1.0, 1.5), (3.0, 1.0), (3.0, 1.5), (3.0, 1.0)]
+    # env 0: cost 1, then 3 from step k on (a new constraint), then 3 and 3.5 by turns;
+    # env 1: 1 and 1.5 by turns all along
+    costs = [(1.0, 1.0), (1.0, 1.5)] * 2 + [(3.0, 1.0), (3.0, 1.5)] * 2 + [(3.5, 1.0), (3.0, 1.5)]
     seen = []
     for t, cost in enumerate(costs):
         step = _step(np.random.default_rng(t), n, t)
@@ -187,8 +188,10 @@ def test_held_until_moved_z_is_held_anew_only_where_z_moves_past_the_radius():
         seen.append(ctx.value().numpy().copy())
     first = seen[k - 1]  # held: the first full window, (4, sum of costs, last cost)
     np.testing.assert_array_equal(first, [[4, 4, 1], [4, 5, 1.5]])
-    # env 0 moved by |(0, 2, 2)| > 2.5: held anew; then by |(0, 2, 0)| < 2.5: kept; then by 4
-    np.testing.assert_array_equal([z[0] for z in seen[k:]], [[4, 6, 3], [4, 6, 3], [4, 10, 3]])
+    # env 0 moves by |(0, 2, 2)| > 2.5 at step k + 1: its own z for k steps, then held again
+    np.testing.assert_array_equal([z[0] for z in seen[k:]],
+                                  [[4, 6, 3], [4, 8, 3], [4, 10, 3], [4, 12, 3],
+                                   [4, 12.5, 3.5], [4, 12.5, 3.5]])  # own z last: (4, 12.5, 3)
     for z in seen[k:]:  # env 1's z moves by 0.5 each step, within the radius: hidden
         np.testing.assert_array_equal(z[1], first[1])
     with pytest.raises(ValueError, match=r"z_hold_radius 0.0: expected a distance > 0"):
