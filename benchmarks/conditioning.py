@@ -148,6 +148,33 @@ def _encoder(root: Path, store: Path, variant: str, seed: int, steps: int | None
     return out / "encoder.pt"
 
 
+FIELDS = ("obs", "action", "reward", "next_obs", "cost", "threshold")
+
+
+def stacked_episodes(store: Store, switching_only: bool
+                     ) -> tuple[dict[str, np.ndarray], list[str], list[str], np.ndarray]:
+    """Every episode of ``store`` (``switching_only``: those whose cost function switches at
+    step 500) as one env each: fields ``[E, T, ...]``, each episode's schedule, the constraint
+    active from step 500 on, and whether it switches there."""
+    fields: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
+    schedule, new, switches = [], [], []
+    for spec in store.tasks():
+        switch = schedule_label(spec, SWITCH - 1) != schedule_label(spec, SWITCH)
+        if switching_only and not switch:
+            continue
+        data = store.load(spec.id)
+        for episode in np.unique(data["episode"]):
+            rows = np.flatnonzero(data["episode"] == episode)
+            rows = rows[np.argsort(data["t"][rows])]
+            for name in FIELDS:
+                fields[name].append(np.asarray(data[name])[rows])
+            schedule.append(spec.schedule)
+            new.append(schedule_label(spec, SWITCH))
+            switches.append(switch)
+    steps = {name: np.stack(values) for name, values in fields.items()}
+    return steps, schedule, new, np.asarray(switches, bool)
+
+
 def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dict[str, list[int]]:
     """Per switching schedule, each episode's latency (steps after 500) of the online z.
 
@@ -156,26 +183,12 @@ def _online_latency(encoder: SafeTaskEncoder, store: Store, probe: Probe) -> dic
     """
     k = encoder.config.window
     start = SWITCH - 2 * k
-    names = ("obs", "action", "reward", "next_obs", "cost", "threshold")
-    fields: dict[str, list[np.ndarray]] = {name: [] for name in names}
-    schedule, new = [], []
-    for spec in store.tasks():
-        if schedule_label(spec, SWITCH - 1) == schedule_label(spec, SWITCH):
-            continue
-        data = store.load(spec.id)
-        for episode in np.unique(data["episode"]):
-            rows = np.flatnonzero(data["episode"] == episode)
-            rows = rows[np.argsort(data["t"][rows])]
-            for name in names:
-                fields[name].append(np.asarray(data[name])[rows])
-            schedule.append(spec.schedule)
-            new.append(schedule_label(spec, SWITCH))
-    steps = {name: np.stack(values) for name, values in fields.items()}  # [E, 1000, ...]
+    steps, schedule, new, _ = stacked_episodes(store, switching_only=True)  # [E, 1000, ...]
     context = WindowContext(len(schedule), encoder)
     context.begin(steps["threshold"][:, 0])
     predicted = []
     for t in range(start, steps["obs"].shape[1]):
-        context.observe(*(steps[name][:, t] for name in names))
+        context.observe(*(steps[name][:, t] for name in FIELDS))
         if t >= SWITCH:
             predicted.append(probe.predict(context.value().numpy()))
     reads = np.stack(predicted, axis=1) == np.asarray(new)[:, None]  # [E, T - 500]
