@@ -68,7 +68,7 @@ def view_row(name: str, changed: np.ndarray, reads: np.ndarray, k: int, schedule
         rows = [i for i, s in enumerate(schedule) if s == label]
         values = [stable_latency(right[i]) for i in rows]
         never = sum(v == right.shape[1] for v in values)
-        latency[label] = f"{np.median(values):.0f} (never {never}/{len(values)})"
+        latency[label] = f"{np.median(values):g} (never {never}/{len(values)})"
     cells = f"| {name} | {1000 * within.mean():.1f} | {right[~switches].mean():.3f} |"
     return cells, latency
 
