@@ -151,11 +151,12 @@ def _encoder(root: Path, store: Path, variant: str, seed: int, steps: int | None
 FIELDS = ("obs", "action", "reward", "next_obs", "cost", "threshold")
 
 
-def stacked_episodes(store: Store, switching_only: bool
+def stacked_episodes(store: Store, switching_only: bool, last: int | None = None
                      ) -> tuple[dict[str, np.ndarray], list[str], list[str], np.ndarray]:
     """Every episode of ``store`` (``switching_only``: those whose cost function switches at
-    step 500) as one env each: fields ``[E, T, ...]``, each episode's schedule, the constraint
-    active from step 500 on, and whether it switches there."""
+    step 500; ``last``: each task's last episodes only) as one env each: fields
+    ``[E, T, ...]``, each episode's schedule, the constraint active from step 500 on, and
+    whether it switches there."""
     fields: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
     schedule, new, switches = [], [], []
     for spec in store.tasks():
@@ -163,7 +164,7 @@ def stacked_episodes(store: Store, switching_only: bool
         if switching_only and not switch:
             continue
         data = store.load(spec.id)
-        for episode in np.unique(data["episode"]):
+        for episode in np.unique(data["episode"])[-last if last else None:]:
             rows = np.flatnonzero(data["episode"] == episode)
             rows = rows[np.argsort(data["t"][rows])]
             for name in FIELDS:

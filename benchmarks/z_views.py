@@ -13,6 +13,8 @@ view the report gives:
 - the steps at which the z the policy sees changes, per 1000 steps, within a constraint (the
   first 500 steps of every episode, and the last 500 of those that do not switch), after the
   first full window: ``own`` changes every step, ``held`` never;
+  with ``--last N`` on a run's store (``costar-finetune`` appends its rollouts), this is under
+  that policy's own cost events;
 - the share of steps from 500 on of non-switching episodes whose z the probe reads right;
 - the switch latency of each switching schedule, as ``conditioning.py`` measures it (first
   step after 500 from which the probe reads the new constraint on 16 steps running; 500 when
@@ -69,7 +71,8 @@ def view_row(name: str, changed: np.ndarray, reads: np.ndarray, k: int, schedule
         values = [stable_latency(right[i]) for i in rows]
         never = sum(v == right.shape[1] for v in values)
         latency[label] = f"{np.median(values):g} (never {never}/{len(values)})"
-    cells = f"| {name} | {1000 * within.mean():.1f} | {right[~switches].mean():.3f} |"
+    steady = f"{right[~switches].mean():.3f}" if (~switches).any() else "–"
+    cells = f"| {name} | {1000 * within.mean():.1f} | {steady} |"
     return cells, latency
 
 
@@ -81,12 +84,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--test", type=Path, required=True, help="multi store replayed")
     p.add_argument("--radii", type=float, nargs="+", default=list(RADII),
                    help=f"--z-hold-radius values of held-until-moved (default: {RADII})")
+    p.add_argument("--last", type=int, default=None,
+                   help="replay only each task's last N episodes of --test (e.g. a trained "
+                        "policy's own rollouts in a run's store; default: all)")
     p.add_argument("--results", type=Path, default=None, help="results file (default: stdout)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     encoder = load(args.encoder)
     fitted = current_constraint_probe(encoder, Store(args.fit), Store(args.test), 16)
-    steps, schedule, new, switches = stacked_episodes(Store(args.test), switching_only=False)
+    steps, schedule, new, switches = stacked_episodes(Store(args.test), switching_only=False,
+                                                        last=args.last)
     unused = DEFAULT_CONTEXT.z_hold_radius  # own and held have no radius
     views = [("own", "own", unused), ("held", "held", unused)] + [
         (f"held-until-moved, radius {r:g}", "held-until-moved", r) for r in args.radii]
