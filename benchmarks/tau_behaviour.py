@@ -156,7 +156,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
 
     fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
     colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange",
-               "tau-other-z": "tab:green", "costar-held": "tab:purple"}
+               "tau-other-z": "tab:green", "costar-held": "tab:purple",
+               "costar-moved": "tab:brown"}
     for ax, mode in zip(axes, MODES, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
