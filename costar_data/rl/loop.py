@@ -109,10 +109,10 @@ class LoopConfig:
                                   "(each env acts on the next env's z: z's statistics, no "
                                   "information on its own task) or held (z held from the "
                                   "episode's first full window on; frozen encoder only); the "
-                                  "candidate held-until-moved (held, and held anew where the "
-                                  "env's z moves more than --z-hold-radius from it: follows a "
-                                  "switch, hides smaller within-constraint movement; frozen "
-                                  "encoder only)",
+                                  "candidate held-until-moved (held; where the env's z moves "
+                                  "more than --z-hold-radius from it, its own z for k steps, "
+                                  "then held anew: follows a switch, hides the smaller "
+                                  "within-constraint movement; frozen encoder only)",
                            Z_SOURCES)
     z_hold_radius: float = option(2.0, "COSTAR, --z-source held-until-moved: how far (Euclidean, "
                                        "in z's units) z must move from the held z to be held "
