@@ -116,10 +116,10 @@ class LoopConfig:
                            Z_SOURCES)
     z_hold_radius: float = option(2.0, "COSTAR, --z-source held-until-moved: how far (Euclidean, "
                                        "in z's units) z must move from the held z to be held "
-                                       "anew; 2.0 lies above the 98th percentile of the "
-                                       "within-constraint movement and below the 10th of the "
-                                       "movement 64 steps after a switch, for the Fourier-τ "
-                                       "PointGoal encoder on its offline store")
+                                       "anew; for the Fourier-τ PointGoal encoder on its "
+                                       "offline store, z's distance from its first full "
+                                       "window has percentiles 90 / 99 of 1.1 / 2.5 within a "
+                                       "constraint and 10 of 2.7 from 64 steps after a switch")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
