@@ -10,7 +10,8 @@ one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO 
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
 episode's first full window on), a z that knows the task but not the events after it), and a
 candidate, ``costar-moved``, CRPO on (s, z held and held anew where it moves farther than
-``costar-finetune --z-hold-radius``, 2.0: it follows a switch of the cost function), each
+``costar-finetune --z-hold-radius``, 2.0, or 2.5 in ``costar-moved-r2.5``: it follows a switch
+of the cost function), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
@@ -68,7 +69,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
-           "costar-moved": {"algo": "costar", "z_source": "held-until-moved"}}
+           "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},
+           "costar-moved-r2.5": {"algo": "costar", "z_source": "held-until-moved",
+                                 "z_hold_radius": 2.5}}
 TARGET_RHO = 0.8
 
 
@@ -157,7 +160,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
     fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
     colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange",
                "tau-other-z": "tab:green", "costar-held": "tab:purple",
-               "costar-moved": "tab:brown"}
+               "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, MODES, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
