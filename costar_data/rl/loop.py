@@ -34,7 +34,7 @@ from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.rollout.context import Context, ContextOptions, make_context
+from costar_data.rl.rollout.context import DEFAULT_CONTEXT, Context, ContextOptions, make_context
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
 from costar_data.rl.rollout.runner import TIMING_BUCKETS
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
@@ -114,12 +114,13 @@ class LoopConfig:
                                   "then held anew: follows a switch, hides the smaller "
                                   "within-constraint movement; frozen encoder only)",
                            Z_SOURCES)
-    z_hold_radius: float = option(2.0, "COSTAR, --z-source held-until-moved: how far (Euclidean, "
-                                       "in z's units) z must move from the held z to be held "
-                                       "anew; for the Fourier-τ PointGoal encoder on its "
-                                       "offline store, z's distance from its first full "
-                                       "window has percentiles 90 / 99 of 1.1 / 2.5 within a "
-                                       "constraint and 10 of 2.7 from 64 steps after a switch")
+    z_hold_radius: float = option(DEFAULT_CONTEXT.z_hold_radius,
+                                  "COSTAR, --z-source held-until-moved: how far (Euclidean, in "
+                                  "z's units) z must move from the held z to be held anew; at "
+                                  "2.0, on held-out PointGoal episodes of the behaviour policy, "
+                                  "z changes on 3.5 percent of within-constraint steps and follows "
+                                  "the switch in 22.5 / 17 steps "
+                                  "(benchmarks/results/z-views-PointGoal.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -393,6 +394,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("z_lag", 0)  # runs from before z_lag acted on z of the latest window
     data.setdefault("tau_input", False)  # runs from before the [z, τ] context
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
-    data.setdefault("z_hold_radius", 2.0)  # runs from before held-until-moved
+    data.setdefault("z_hold_radius", DEFAULT_CONTEXT.z_hold_radius)  # runs from before it
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

@@ -151,7 +151,6 @@ class HeldUntilMovedZ(HeldZ):
             raise ValueError(f"z_hold_radius {radius}: expected a distance > 0")
         super().__init__(window, lag)
         self.radius = radius
-        self.k = window.k
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
@@ -159,7 +158,7 @@ class HeldUntilMovedZ(HeldZ):
         moved = (self.steps >= self.hold_at) & (
             torch.linalg.vector_norm(self.window.value() - self.held, dim=-1) > self.radius
         ).numpy()
-        self.hold_at[moved] = self.steps[moved] + self.k
+        self.hold_at[moved] = self.steps[moved] + self.window.k
 
 
 def z_view(window: ZWindow, source: str, lag: int, radius: float) -> ZWindow:
