@@ -11,7 +11,7 @@ from typing import Any
 
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
-TOKENS = ("paper", "invariant", "invariant-tau")  # token layouts, see tokens.py
+TOKENS = ("paper", "invariant", "invariant-tau", "invariant-tau-nocost")  # see tokens.py
 DEFAULT_TOKENS = "invariant"
 LABELS = ("task", "constraint", "recent")  # contrastive labels; windows.py uses these
 
@@ -69,7 +69,9 @@ class EncoderConfig:
         DEFAULT_TOKENS,
         "token features derived from the raw transition: 'invariant' (world-frame hazard lidar "
         "on Goal envs, speed-by-cost histogram on Velocity envs), 'invariant-tau' (the same "
-        "plus Fourier features of tau; a variant) or 'paper' (raw concat)",
+        "plus Fourier features of tau; a variant), 'invariant-tau-nocost' (the same with the "
+        "window's cost zeroed, so z never sees a cost event; a variant for Goal envs, whose "
+        "layout the lidar shows) or 'paper' (raw concat)",
         choices=TOKENS,
     )
 

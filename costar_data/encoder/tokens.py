@@ -42,6 +42,15 @@ Layouts (``EncoderConfig.tokens``):
   (benchmarks/results/conditioning.md); at period 1 the same gap is 72° of phase. A variant:
   the train suite's task accuracy rises to 1.000, the probe and switch latency stay, but COSTAR
   on SwimmerVelocity learned far less with it (benchmarks/results/conditioning-tau.md).
+* ``invariant-tau-nocost`` — ``invariant-tau`` with the window's cost c set to zero before
+  anything is derived, so z is a function of states, actions, rewards and τ alone: neither the
+  token, nor E2, nor the speed histogram sees a cost event. COSTAR's z carries the window's
+  recent cost, through E2 (R² 0.98 for E2's part, benchmarks/results/z-content-PointGoal.md),
+  and a policy on a z held after the first window orders its cost by τ where one on the z of
+  every step does not (tau-behaviour-controls-PointGoal-4m.md). On Goal envs the layout is
+  visible in the lidar without any cost, so this variant asks whether a z without the cost
+  signal keeps the order; on Velocity envs the limit shows only through cost, so it cannot
+  read the limit there.
 
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
@@ -189,7 +198,11 @@ class TokenLayout:
     @property
     def _tau_features(self) -> int:
         """Columns of τ's Fourier features (``invariant-tau``; 0 otherwise)."""
-        return 2 * len(TAU_PERIODS) if self.kind == "invariant-tau" else 0
+        return 2 * len(TAU_PERIODS) if self.kind.startswith("invariant-tau") else 0
+
+    @property
+    def _sees_cost(self) -> bool:
+        return not self.kind.endswith("-nocost")
 
     @property
     def _next_obs_start(self) -> int:
@@ -216,6 +229,9 @@ class TokenLayout:
                              f"{raw.shape[-1]}")
         if self.kind == "paper":
             return raw
+        if not self._sees_cost:
+            raw = torch.cat([raw[..., :-2], torch.zeros_like(raw[..., -2:-1]), raw[..., -1:]],
+                            dim=-1)
         next_start = self._next_obs_start
         if self.env in GOAL_ENVS:
             hazards = [slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)
