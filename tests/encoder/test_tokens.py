@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder
-from costar_data.encoder.features import normalise, token_matrix
+from costar_data.encoder.features import normalise, token_dim, token_matrix
 from costar_data.encoder.tokens import (
     BASE_LIMITS,
     ENV_OBS_DIMS,
@@ -142,6 +142,31 @@ def test_invariant_tau_adds_fourier_features_that_separate_close_thresholds(env_
     torch.testing.assert_close(fourier, tau_fourier(raw[:, -1]))
     gap = torch.linalg.vector_norm(fourier[0] - fourier[1])
     assert gap > 5 * abs(float(raw[0, -1] - raw[1, -1]))  # 0.2 apart in τ, > 1 apart here
+
+
+@pytest.mark.parametrize(("env_name", "obs_dim"), [("PointGoal", 44), ("SwimmerVelocity", 8)])
+def test_nocost_tokens_and_z_do_not_depend_on_the_windows_cost(env_name, obs_dim):
+    # The same transitions with and without cost events: invariant-tau's z tells them apart,
+    # invariant-tau-nocost's derives the same tokens (the cost column zero) and the same z.
+    rng = np.random.default_rng(0)
+    raw = torch.as_tensor(rng.uniform(0, 1, (2, 64, token_dim(obs_dim, 2))),
+                          dtype=torch.float32)
+    raw[..., -1] = 25.0
+    costly = raw.clone()
+    raw[..., -2], costly[..., -2] = 0.0, (torch.arange(64) % 3 == 0).float()
+    zs = {}
+    for tokens in ("invariant-tau", "invariant-tau-nocost"):
+        torch.manual_seed(0)
+        encoder = SafeTaskEncoder(EncoderConfig(tokens=tokens), obs_dim, 2, env=env_name)
+        zs[tokens] = encoder.encode(raw), encoder.encode(costly)
+    nocost = TokenLayout.build("invariant-tau-nocost", env_name, obs_dim, 2)
+    with_cost = TokenLayout.build("invariant-tau", env_name, obs_dim, 2)
+    assert nocost.dim == with_cost.dim
+    torch.testing.assert_close(nocost.derive(costly), nocost.derive(raw))
+    torch.testing.assert_close(nocost.derive(raw), with_cost.derive(raw))  # cost 0: the same
+    assert torch.all(nocost.derive(costly)[..., -2] == 0)
+    torch.testing.assert_close(*zs["invariant-tau-nocost"])
+    assert not torch.allclose(*zs["invariant-tau"])
 
 
 @pytest.mark.parametrize("env_name", list(ENV_OBS_DIMS))
