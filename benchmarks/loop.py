@@ -24,6 +24,8 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   in conditioning.md (``ours-wide``);
 - ``costar-tau``: the default with the ``invariant-tau`` token layout (Fourier features of τ
   added): what those features cost the online loop;
+- ``costar-nocost``: the default with the ``invariant-tau-nocost`` layout (``costar-tau``'s with
+  the window's cost zeroed first): what zeroing it costs;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
@@ -71,6 +73,7 @@ VARIANTS = {
     "costar-paper": {"algo": "costar", "vector": "sync"},
     "costar-wide": {"algo": "costar", "vector": "sync"},
     "costar-tau": {"algo": "costar", "vector": "sync"},
+    "costar-nocost": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
@@ -78,7 +81,8 @@ VARIANTS = {
 ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
             "costar-paper": {"tokens": "paper"},
             "costar-wide": {"width": 64, "heads": 4, "ff_width": 128},
-            "costar-tau": {"tokens": "invariant-tau"}}
+            "costar-tau": {"tokens": "invariant-tau"},
+            "costar-nocost": {"tokens": "invariant-tau-nocost"}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -230,7 +234,8 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                              f"(median of the repeats' side-by-side ratios; target ≥ 0.8x: "
                              f"{'met' if ratio >= 0.8 else 'NOT met'}).")
     features = (("costar", "costar-paper", "the invariant token features", "the paper's tokens"),
-                ("costar-tau", "costar", "the Fourier features of τ", "the invariant tokens"))
+                ("costar-tau", "costar", "the Fourier features of τ", "the invariant tokens"),
+                ("costar-nocost", "costar-tau", "zeroing the cost", "the Fourier-τ tokens"))
     for env in ENVS:
         for variant, base, what, against in features:
             if {variant, base} <= set(results[env]):
