@@ -48,9 +48,9 @@ Layouts (``EncoderConfig.tokens``):
   recent cost, through E2 (R² 0.98 for E2's part, benchmarks/results/z-content-PointGoal.md),
   and a policy on a z held after the first window orders its cost by τ where one on the z of
   every step does not (tau-behaviour-controls-PointGoal-4m.md). On Goal envs the layout is
-  visible in the lidar without any cost, so this variant asks whether a z without the cost
-  signal keeps the order; on Velocity envs the limit shows only through cost, so it cannot
-  read the limit there.
+  visible in the lidar without any cost: this encoder reads the layout, the switch and the
+  train suite's tasks as ``invariant-tau`` does (benchmarks/results/conditioning-nocost.md).
+  On Velocity envs the limit shows only through cost, so it cannot read the limit there.
 
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
