@@ -197,11 +197,12 @@ class TokenLayout:
 
     @property
     def _tau_features(self) -> int:
-        """Columns of τ's Fourier features (``invariant-tau``; 0 otherwise)."""
+        """Columns of τ's Fourier features (``invariant-tau``, ``-nocost``; 0 otherwise)."""
         return 2 * len(TAU_PERIODS) if self.kind.startswith("invariant-tau") else 0
 
     @property
     def _sees_cost(self) -> bool:
+        """False for ``invariant-tau-nocost``: ``derive`` zeroes the cost column first."""
         return not self.kind.endswith("-nocost")
 
     @property
