@@ -45,7 +45,7 @@ Layouts (``EncoderConfig.tokens``):
 * ``invariant-tau-nocost`` — ``invariant-tau`` with the window's cost c set to zero before
   anything is derived, so z is a function of states, actions, rewards and τ alone: neither the
   token, nor E2, nor the speed histogram sees a cost event. COSTAR's z carries the window's
-  recent cost, through E2 (R² 0.98 for E2's part, benchmarks/results/z-content-PointGoal.md),
+  recent cost, through E2 (MLP R² 0.98 from E2's part, results/z-content-PointGoal.md),
   and a policy on a z held after the first window orders its cost by τ where one on the z of
   every step does not (tau-behaviour-controls-PointGoal-4m.md). On Goal envs the layout is
   visible in the lidar without any cost: this encoder reads the layout, the switch and the

@@ -48,6 +48,18 @@ def test_z_reads_the_active_constraint_of_heldout_episodes(
 
 
 @pytest.mark.expensive
+def test_z_without_cost_events_still_reads_the_active_constraint(
+    multi_store: Path, heldout_multi_store: Path, tmp_path: Path
+) -> None:
+    # invariant-tau-nocost zeroes the window's cost: the layout must come from the lidar alone.
+    accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path,
+                                 "invariant-tau-nocost", "recent")
+    # 0.783 / 0.952 / 0.910 over pretraining seeds 0 / 1 / 2, by hand, against 0.810 / 0.952 /
+    # 0.917 for invariant-tau with its cost (the paper variant: 0.47)
+    assert accuracy >= 0.75
+
+
+@pytest.mark.expensive
 def test_the_paper_variant_does_not(
     multi_store: Path, heldout_multi_store: Path, tmp_path: Path
 ) -> None:
