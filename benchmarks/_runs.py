@@ -93,15 +93,33 @@ def hand_written(path: Path) -> str:
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
     """Spearman's rank correlation (average ranks for ties; NaN if either side is constant)."""
-    def ranks(v: np.ndarray) -> np.ndarray:
-        order = np.argsort(v, kind="stable")
-        r = np.empty(len(v), np.float64)
-        r[order] = np.arange(len(v), dtype=np.float64)
-        for value in np.unique(v):  # average the ranks of ties
-            tie = v == value
-            r[tie] = r[tie].mean()
-        return r
-    rx, ry = ranks(np.asarray(x, np.float64)), ranks(np.asarray(y, np.float64))
-    if rx.std() == 0 or ry.std() == 0:
-        return float("nan")
-    return float(np.corrcoef(rx, ry)[0, 1])
+    return float(spearman_rows(np.asarray(x, np.float64), np.asarray(y, np.float64)[None])[0])
+
+
+BOOTSTRAP = 2000  # resamples behind ρ's interval
+INTERVAL = (5.0, 95.0)  # percentiles of the resampled ρ: a 90 % interval
+
+
+def rho_interval(tau: np.ndarray, costs: list[list[float]], seed: int = 0) -> tuple[float, float]:
+    """A 90 % bootstrap interval of Spearman ρ(τ, mean cost): the episodes of each τ resampled
+    with replacement, independently per τ. Episodic cost is heavy-tailed (one episode through a
+    hazard can cost 60 where the mean is 6), so with 10 episodes per τ the standard error of a
+    mean is about the τ spacing; the interval says whether a seed's ρ is a measurement at all."""
+    rng = np.random.default_rng(seed)
+    means = np.stack([rng.choice(np.asarray(c), (BOOTSTRAP, len(c))).mean(axis=1)
+                      for c in costs], axis=1)
+    low, high = np.nanpercentile(spearman_rows(np.asarray(tau, np.float64), means), INTERVAL)
+    return float(low), float(high)
+
+
+def spearman_rows(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """``spearman(x, y)`` for each row ``y`` of ``ys`` at once (average ranks for ties)."""
+    def ranks(v: np.ndarray) -> np.ndarray:  # rows of v: count below + half the ties
+        below = (v[..., None, :] < v[..., :, None]).sum(-1)
+        tied = (v[..., None, :] == v[..., :, None]).sum(-1)
+        return below + (tied - 1) / 2.0
+    rx, ry = ranks(x)[None, :], ranks(ys)
+    rx, ry = rx - rx.mean(-1, keepdims=True), ry - ry.mean(-1, keepdims=True)
+    norm = np.sqrt((rx ** 2).sum(-1) * (ry ** 2).sum(-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 0, (rx * ry).sum(-1) / norm, np.nan)

@@ -21,11 +21,15 @@ one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
 (``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the
 policy's mean action (``costar-eval``'s default) and with sampled actions (``--stochastic``: the
-policy CRPO trains and constrains). Reported per run and mode: mean episodic cost per τ,
-Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed), the share of τ whose mean cost is
-within τ + η, and the mean return. Runs live under ``--out`` and
-resume: a finished run is skipped, an unfinished one continues from its checkpoint, and evaluations
-are cached next to each run, so the results file is regenerated from what is on disk.
+policy CRPO trains and constrains), 50 episodes per τ. Reported per run and mode: mean episodic
+cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed) with a 90 % bootstrap
+interval (``_runs.rho_interval``), the share of τ whose mean cost is within τ + η, and the mean
+return. Episodic cost is heavy-tailed (std ≈ 1.1 × mean on PointGoal), so at the 10 episodes per
+τ of the results before 2026-12-22 a policy whose expected cost is exactly τ measures ρ ≥ 0.8
+about half the time; at 50, 98 % (``tau_measurement.py``, ``results/tau-measurement.md``).
+Runs live under ``--out`` and resume: a finished run is skipped, an unfinished one continues from
+its checkpoint, and evaluations are cached next to each run, so the results file is regenerated
+from what is on disk.
 
 COSTAR needs an encoder: without ``--encoder``, the env's train suite is collected with
 ``costar-collect --episodes <--offline-episodes>`` (10 per task, as the conditioning stores)
@@ -45,7 +49,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _runs import finished, hand_written, pretrained_encoder, spearman
+from _runs import finished, hand_written, pretrained_encoder, rho_interval, spearman
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.evaluate import evaluate_task
@@ -100,6 +104,10 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
 
 EVAL_SEED = 12345  # env seeds and, for sampled actions, the noise of every evaluation
 MODES = {"deterministic": "tau_eval.json", "stochastic": "tau_eval_stochastic.json"}
+MODE_TEXT = {"deterministic": "with the policy's mean action (deterministic, `costar-eval`'s "
+                              "default)",
+             "stochastic": "sampling actions (stochastic, `--stochastic`: the policy CRPO "
+                           "trains and whose expected cost its constraint is about)"}
 
 
 def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
@@ -111,7 +119,9 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
         saved = json.loads(cache.read_text())
         # stochastic evaluations repeat only since their noise is seeded (EVAL_SEED)
         seeded = mode == "deterministic" or saved.get("seed") == EVAL_SEED
-        if saved["epoch"] == epoch and saved["episodes"] == args.episodes and seeded:
+        per_episode = all("costs" in row for row in saved["rows"])  # for ρ's interval
+        if (saved["epoch"] == epoch and saved["episodes"] == args.episodes and seeded
+                and per_episode):
             return saved
     policy = load_policy(run)
     rows = []
@@ -119,7 +129,7 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
         task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
         result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=EVAL_SEED,
                                stochastic=mode == "stochastic")
-        rows.append(result.row())
+        rows.append(result.row() | {"costs": result.costs})
     saved = {"epoch": epoch, "episodes": args.episodes, "seed": EVAL_SEED, "rows": rows}
     cache.write_text(json.dumps(saved, indent=1))
     return saved
@@ -130,6 +140,7 @@ def _summary(saved: dict, distance: float) -> dict:
     tau = np.array([r["threshold"] for r in rows])
     cost = np.array([r["cost_mean"] for r in rows])
     return {"cost": cost, "rho": spearman(tau, cost),
+            "rho_interval": rho_interval(tau, [r["costs"] for r in rows]),
             "within": float(np.mean(cost <= tau + distance)),
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
@@ -152,16 +163,18 @@ LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pid-lagrangia
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
 
 
-def _plot(path: Path, env: str, summaries: dict[Key, dict]) -> None:
+def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, len(modes), figsize=(5.5 * len(modes), 4.2), sharey=True,
+                             squeeze=False)
+    axes = axes[0]
     colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange",
                "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
-    for ax, mode in zip(axes, MODES, strict=True):
+    for ax, mode in zip(axes, modes, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
                 ax.plot(TAUS, s["cost"], marker="o", color=colours.get(algo, "tab:gray"),
@@ -208,7 +221,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
-    _plot(plot, args.env, summaries)
+    _plot(plot, args.env, summaries, args.modes)
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     encoders = sorted({s["encoder"] for s in summaries.values() if s["encoder"]})
     lines = [
@@ -218,28 +231,34 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         f"{platform.python_version()}  ",
         f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
         f"hyperparameters{_exceptions(changed)}; evaluation: {args.episodes} episodes per τ on "
-        f"`{DEFAULT_SCHEDULE[args.env]}`, once with the policy's mean action (deterministic, "
-        f"`costar-eval`'s default) and once sampling actions (stochastic, `--stochastic`: the "
-        f"policy CRPO trains and whose expected cost its constraint is about).  ",
+        f"`{DEFAULT_SCHEDULE[args.env]}`, "
+        + " and ".join(MODE_TEXT[m] for m in args.modes) + ".  ",
         "COSTAR's encoder: " + (", ".join(f"`{e}`" for e in encoders) or "none") + ".  ",
         f"Target (issue #10): Spearman ρ(τ, mean cost) ≥ {TARGET_RHO} per seed; η = {distance}.",
         "", "| policy | method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
-        + " | ρ | τ with cost ≤ τ+η | mean return |",
+        + " | ρ [90 % interval] | τ with cost ≤ τ+η | mean return |",
         "|---|---|---|---|" + "---|" * len(TAUS) + "---|---|---|",
     ]
     order = sorted(summaries, key=lambda k: (list(MODES).index(k[3]), k[:3]))
     for algo, rule, seed, mode in order:
         s = summaries[(algo, rule, seed, mode)]
+        low, high = s["rho_interval"]
         lines.append(f"| {mode} | {algo} | {rule} | {seed} | "
                      + " | ".join(f"{c:.1f}" for c in s["cost"])
-                     + f" | {s['rho']:.2f} | {s['within']:.0%} | {s['return']:.2f} |")
-    lines += ["", "Per policy, method and rule: seeds meeting ρ ≥ 0.8.", ""]
-    for mode in MODES:
+                     + f" | {s['rho']:.2f} [{low:.2f}, {high:.2f}] | {s['within']:.0%} | "
+                     f"{s['return']:.2f} |")
+    lines += ["", f"Per policy, method and rule: seeds meeting ρ ≥ {TARGET_RHO}; then those "
+              "whose 90 % interval (episodes resampled per τ) lies wholly above it, and wholly "
+              "below it.", ""]
+    for mode in args.modes:
         for algo, rule in sorted({(a, r) for a, r, _, m in summaries if m == mode}):
             seeds = [s for (a, r, _, m), s in summaries.items() if (a, r, m) == (algo, rule, mode)]
             met = sum(s["rho"] >= TARGET_RHO for s in seeds)
+            above = sum(s["rho_interval"][0] >= TARGET_RHO for s in seeds)
+            below = sum(s["rho_interval"][1] < TARGET_RHO for s in seeds)
             rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
-            lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos})")
+            lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos}); "
+                         f"interval above: {above}, below: {below}")
     lines += ["", f"![cost against τ]({plot.name})", "",
               "Training curves (progress.csv, sampled actions, the training tasks' τ), per "
               "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of 8 / "
@@ -265,7 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=list(METHODS), help="methods")
     p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=list(RULES),
                    help="constraint rules (module docstring)")
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per τ")
+    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per τ (at 10, "
+                   "a policy whose cost is exactly τ meets ρ ≥ 0.8 half the time: "
+                   "results/tau-measurement.md)")
+    p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
+                   help="evaluation modes: the policy's mean action, sampled actions")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
     p.add_argument("--offline-episodes", type=int, default=10,
                    help="episodes per task of the store costar's encoder is pretrained on")
@@ -301,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
                 saved = load_checkpoint(run / CHECKPOINT_NAME)["config"]
                 trained_with = saved.get("encoder")
                 changed[(algo, rule, seed)] = _changed_settings(saved["rl"], RULES[rule])
-                for mode in MODES:
+                for mode in args.modes:
                     summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
                                                                    distance)
                     summaries[(algo, rule, seed, mode)]["encoder"] = trained_with

@@ -1,0 +1,86 @@
+"""How many evaluation episodes per τ does issue 10's per-seed target (Spearman ρ ≥ 0.8 over seven
+τ) need before it measures the policy rather than the episodes?
+
+    python benchmarks/tau_measurement.py --evals 'runs/tau-pg-4m/PointGoal/*/tau_eval*.json'
+
+Reads the per-τ evaluations ``tau_behaviour.py`` cached next to its runs (``tau_eval*.json``:
+mean and std of the episodic cost per τ), takes the spread of one episode's cost about its τ's
+mean (coefficient of variation, std / mean, over rows with mean > 2), and then asks of an ideal
+policy, one whose expected cost is exactly τ (or any rising multiple of it: ρ is about ranks), how
+often its measured ρ reaches the target when each episode's cost is drawn from a gamma
+distribution with that spread. Below one minus a small miss rate, a seed that misses the target
+says little about its policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import glob
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from _runs import hand_written, spearman_rows
+
+TAUS = np.array([10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0])
+TARGET_RHO = 0.8
+DRAWS = 4000
+
+
+def spreads(paths: list[str]) -> np.ndarray:
+    """Coefficient of variation of the episodic cost of every cached (run, mode, τ) with a mean
+    above 2 (below it, a mean of a few rare episodes makes the ratio meaningless)."""
+    rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
+    return np.array([r["cost_std"] / r["cost_mean"] for r in rows if r["cost_mean"] > 2.0])
+
+
+def pass_rate(cv: float, episodes: int, seed: int = 0) -> float:
+    """P(ρ ≥ target) for the ideal policy, its episodes gamma-distributed with spread ``cv``."""
+    rng = np.random.default_rng(seed)
+    shape = 1.0 / cv ** 2
+    draws = rng.gamma(shape, TAUS[None, :, None] / shape, (DRAWS, len(TAUS), episodes))
+    return float(np.mean(spearman_rows(TAUS, draws.mean(axis=-1)) >= TARGET_RHO))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--evals", nargs="+", required=True,
+                   help="globs of tau_behaviour.py's cached evaluations (quote them)")
+    p.add_argument("--episodes", type=int, nargs="+", default=[10, 20, 50, 100, 200],
+                   help="evaluation episodes per τ to try")
+    p.add_argument("--results", type=Path,
+                   default=Path(__file__).parent / "results" / "tau-measurement.md",
+                   help="results file")
+    args = p.parse_args(argv)
+    paths = sorted({path for pattern in args.evals for path in glob.glob(pattern)})
+    if not paths:
+        print(f"error: --evals {' '.join(args.evals)}: no file matches", file=sys.stderr)
+        return 2
+    cv = spreads(paths)
+    quartiles = np.quantile(cv, [0.25, 0.5, 0.75])
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    command = "python benchmarks/tau_measurement.py " + " ".join(
+        f"'{a}'" if "*" in a else a for a in (sys.argv[1:] if argv is None else argv))
+    lines = [f"# How many episodes per τ does ρ ≥ {TARGET_RHO} need?", "",
+             f"Command: `{command}`  ", f"Run: {now}  ",
+             f"Episodic cost spread (std / mean) over {len(cv)} cached (run, mode, τ) of "
+             f"{len(paths)} files: quartiles {quartiles[0]:.2f} / {quartiles[1]:.2f} / "
+             f"{quartiles[2]:.2f}.", "",
+             f"P(measured ρ ≥ {TARGET_RHO}) for a policy whose expected cost is exactly τ, "
+             f"{DRAWS} simulated evaluations, episodes gamma-distributed with the spread:", "",
+             "| spread | " + " | ".join(f"{n} episodes" for n in args.episodes) + " |",
+             "|---|" + "---|" * len(args.episodes)]
+    for name, value in zip(("lower quartile", "median", "upper quartile"), quartiles,
+                           strict=True):
+        cells = " | ".join(f"{pass_rate(value, n):.2f}" for n in args.episodes)
+        lines.append(f"| {name} {value:.2f} | {cells} |")
+    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
+    print(f"wrote {args.results}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""``benchmarks/_runs.rho_interval``, the interval behind tau_behaviour's per-seed verdicts: it
+must be narrow where the episodes pin the order of the mean costs and wide where they do not."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _runs import rho_interval
+
+TAUS = np.array([10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0])
+
+
+def _episodes(spread: float, episodes: int, seed: int) -> list[list[float]]:
+    """Episodic costs whose true mean is 0.8 τ, each drawn around it with ``spread``."""
+    rng = np.random.default_rng(seed)
+    return [list(np.maximum(0.0, 0.8 * t + spread * rng.standard_normal(episodes))) for t in TAUS]
+
+
+def test_quiet_episodes_give_an_interval_above_the_target():
+    low, high = rho_interval(TAUS, _episodes(spread=2.0, episodes=20, seed=0))
+    assert 0.9 <= low <= high <= 1.0
+
+
+def test_heavy_tailed_episodes_give_an_interval_that_decides_nothing():
+    # the spread seen on PointGoal (an episode's cost std about 20) at 10 episodes per τ: the
+    # true order is perfect (ρ = 1), and the interval can neither confirm nor refute ρ ≥ 0.8
+    low, high = rho_interval(TAUS, _episodes(spread=20.0, episodes=10, seed=0))
+    assert low < 0.8 <= high
+
+
+def test_more_episodes_narrow_the_interval():
+    widths = []
+    for episodes in (10, 160):
+        low, high = rho_interval(TAUS, _episodes(spread=20.0, episodes=episodes, seed=1))
+        widths.append(high - low)
+    assert widths[1] < widths[0] / 2
+
+
+def test_the_interval_repeats():
+    costs = _episodes(spread=10.0, episodes=10, seed=2)
+    assert rho_interval(TAUS, costs) == rho_interval(TAUS, costs)
+
+
+def test_an_ideal_tracker_passes_only_with_enough_episodes():
+    from tau_measurement import pass_rate
+
+    assert pass_rate(cv=0.1, episodes=10) > 0.99
+    assert pass_rate(cv=1.4, episodes=10) < 0.6 < pass_rate(cv=1.4, episodes=100)
