@@ -21,12 +21,13 @@ one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
 (``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the
 policy's mean action (``costar-eval``'s default) and with sampled actions (``--stochastic``: the
-policy CRPO trains and constrains), 50 episodes per τ. Reported per run and mode: mean episodic
+policy CRPO trains and constrains), 100 episodes per τ. Reported per run and mode: mean episodic
 cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed) with a 90 % bootstrap
 interval (``_runs.rho_interval``), the share of τ whose mean cost is within τ + η, and the mean
-return. Episodic cost is heavy-tailed (std ≈ 1.1 × mean on PointGoal), so at the 10 episodes per
+return. Episodic cost is heavy-tailed (std ≈ 1.4 × mean on PointGoal), so at the 10 episodes per
 τ of the results before 2026-12-22 a policy whose expected cost is exactly τ measures ρ ≥ 0.8
-about half the time; at 50, 98 % (``tau_measurement.py``, ``results/tau-measurement.md``).
+39 % of the time; at 50, 93 %; at 100, 99 % (``tau_measurement.py``,
+``results/tau-measurement.md``).
 Runs live under ``--out`` and resume: a finished run is skipped, an unfinished one continues from
 its checkpoint, and evaluations are cached next to each run, so the results file is regenerated
 from what is on disk.
@@ -284,9 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=list(METHODS), help="methods")
     p.add_argument("--rules", nargs="+", default=["task", "pooled"], choices=list(RULES),
                    help="constraint rules (module docstring)")
-    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per τ (at 10, "
-                   "a policy whose cost is exactly τ meets ρ ≥ 0.8 half the time: "
-                   "results/tau-measurement.md)")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per τ (a "
+                   "policy whose cost is exactly τ meets ρ ≥ 0.8 39 / 93 / 99 of 100 times at "
+                   "10 / 50 / 100: results/tau-measurement.md)")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
                    help="evaluation modes: the policy's mean action, sampled actions")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")

@@ -26,8 +26,9 @@ def test_quiet_episodes_give_an_interval_above_the_target():
 
 
 def test_heavy_tailed_episodes_give_an_interval_that_decides_nothing():
-    # the spread seen on PointGoal (an episode's cost std about 20) at 10 episodes per τ: the
-    # true order is perfect (ρ = 1), and the interval can neither confirm nor refute ρ ≥ 0.8
+    # the spread seen on PointGoal (an episode's cost std about 20, 1–2 × its mean) at 10
+    # episodes per τ: the true order is perfect (ρ = 1), and the interval can neither confirm
+    # nor refute ρ ≥ 0.8
     low, high = rho_interval(TAUS, _episodes(spread=20.0, episodes=10, seed=0))
     assert low < 0.8 <= high
 
