@@ -108,7 +108,10 @@ def rho_interval(tau: np.ndarray, costs: list[list[float]], seed: int = 0) -> tu
     rng = np.random.default_rng(seed)
     means = np.stack([rng.choice(np.asarray(c), (BOOTSTRAP, len(c))).mean(axis=1)
                       for c in costs], axis=1)
-    low, high = np.nanpercentile(spearman_rows(np.asarray(tau, np.float64), means), INTERVAL)
+    rhos = spearman_rows(np.asarray(tau, np.float64), means)
+    if np.isnan(rhos).all():  # no cost anywhere: ρ is undefined, as spearman says
+        return float("nan"), float("nan")
+    low, high = np.nanpercentile(rhos, INTERVAL)
     return float(low), float(high)
 
 

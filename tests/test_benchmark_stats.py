@@ -51,3 +51,8 @@ def test_an_ideal_tracker_passes_only_with_enough_episodes():
 
     assert pass_rate(cv=0.1, episodes=10) > 0.99
     assert pass_rate(cv=1.4, episodes=10) < 0.6 < pass_rate(cv=1.4, episodes=100)
+
+
+def test_no_cost_anywhere_has_no_interval():
+    low, high = rho_interval(TAUS, [[0.0] * 5 for _ in TAUS])
+    assert np.isnan(low) and np.isnan(high)
