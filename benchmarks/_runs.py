@@ -102,9 +102,10 @@ INTERVAL = (5.0, 95.0)  # percentiles of the resampled ρ: a 90 % interval
 
 def rho_interval(tau: np.ndarray, costs: list[list[float]], seed: int = 0) -> tuple[float, float]:
     """A 90 % bootstrap interval of Spearman ρ(τ, mean cost): the episodes of each τ resampled
-    with replacement, independently per τ. Episodic cost is heavy-tailed (one episode through a
-    hazard can cost 60 where the mean is 6), so with 10 episodes per τ the standard error of a
-    mean is about the τ spacing; the interval says whether a seed's ρ is a measurement at all."""
+    with replacement, independently per τ (same-index episodes of two τ are nearly uncorrelated).
+    Episodic cost is heavy-tailed (std ≈ 1.4 × mean on PointGoal, results/tau-measurement.md), so
+    with 10 episodes per τ the standard error of a mean is about the τ spacing; the interval says
+    whether a seed's ρ is a measurement at all."""
     rng = np.random.default_rng(seed)
     means = np.stack([rng.choice(np.asarray(c), (BOOTSTRAP, len(c))).mean(axis=1)
                       for c in costs], axis=1)

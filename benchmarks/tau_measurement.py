@@ -23,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 from _runs import hand_written, spearman_rows
+from tau_behaviour import TARGET_RHO
+from tau_behaviour import TAUS as TAU_VALUES
 
-TAUS = np.array([10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0])
-TARGET_RHO = 0.8
+TAUS = np.array(TAU_VALUES)
 DRAWS = 4000
 
 
@@ -34,6 +35,24 @@ def spreads(paths: list[str]) -> np.ndarray:
     above 2 (below it, a mean of a few rare episodes makes the ratio meaningless)."""
     rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
     return np.array([r["cost_std"] / r["cost_mean"] for r in rows if r["cost_mean"] > 2.0])
+
+
+def episode_shape(paths: list[str]) -> tuple[float, np.ndarray, np.ndarray]:
+    """From the files that keep each episode's cost: the median share of zero-cost episodes per
+    τ, each τ's costliest episode, and |r| between the costs of same-index episodes (same env
+    seeds) at every pair of τ, which is what lets ``rho_interval`` resample each τ on its own."""
+    zero, largest, pairs = [], [], []
+    for p in paths:
+        costs = [r["costs"] for r in json.loads(Path(p).read_text())["rows"] if "costs" in r]
+        if not costs:
+            continue
+        c = np.array(costs)
+        zero += list((c == 0).mean(axis=1))
+        largest += list(c.max(axis=1))
+        varied = c[c.std(axis=1) > 0]
+        if len(varied) > 1:
+            pairs += list(np.abs(np.corrcoef(varied)[np.triu_indices(len(varied), 1)]))
+    return (float(np.median(zero)) if zero else float("nan")), np.array(largest), np.array(pairs)
 
 
 def pass_rate(cv: float, episodes: int, seed: int = 0) -> float:
@@ -61,6 +80,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cv = spreads(paths)
     quartiles = np.quantile(cv, [0.25, 0.5, 0.75])
+    zero, largest, pairs = episode_shape(paths)
+    shape = (f"Median share of zero-cost episodes per τ: {zero:.0%}; a τ's costliest episode: "
+             f"median {np.median(largest):.0f}, 10th–90th percentile "
+             f"{np.percentile(largest, 10):.0f}–{np.percentile(largest, 90):.0f}. "
+             f"|r| between same-index "
+             f"episodes at two τ, over {len(pairs)} τ pairs: median {np.median(pairs):.2f}, "
+             f"{np.mean(pairs < 0.3):.0%} under 0.3, largest {pairs.max():.2f}."
+             if len(pairs) else "No file keeps per-episode costs.")
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     command = "python benchmarks/tau_measurement.py " + " ".join(
         f"'{a}'" if "*" in a else a for a in (sys.argv[1:] if argv is None else argv))
@@ -68,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
              f"Command: `{command}`  ", f"Run: {now}  ",
              f"Episodic cost spread (std / mean) over {len(cv)} cached (run, mode, τ) of "
              f"{len(paths)} files: quartiles {quartiles[0]:.2f} / {quartiles[1]:.2f} / "
-             f"{quartiles[2]:.2f}.", "",
+             f"{quartiles[2]:.2f}.  ", shape, "",
              f"P(measured ρ ≥ {TARGET_RHO}) for a policy whose expected cost is exactly τ, "
              f"{DRAWS} simulated evaluations, episodes gamma-distributed with the spread:", "",
              "| spread | " + " | ".join(f"{n} episodes" for n in args.episodes) + " |",
