@@ -28,6 +28,10 @@ return. Episodic cost is heavy-tailed (std ≈ 1.4 × mean on PointGoal), so at 
 τ of the results before 2026-12-22 a policy whose expected cost is exactly τ measures ρ ≥ 0.8
 39 % of the time; at 50, 93 %; at 100, 99 % (``tau_measurement.py``,
 ``results/tau-measurement.md``).
+With ``--snapshot-every N`` the runs keep a policy snapshot every N epochs, and ``--mixture F``
+also evaluates each run as the uniform mixture of its snapshots of the last F of its training
+(``costar-eval --mixture``): a Lagrange multiplier oscillates, and the mixture averages over its
+cycle where the last policy is wherever the cycle stopped.
 Runs live under ``--out`` and resume: a finished run is skipped, an unfinished one continues from
 its checkpoint, and evaluations are cached next to each run, so the results file is regenerated
 from what is on disk.
@@ -47,15 +51,16 @@ import json
 import os
 import platform
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from _runs import finished, hand_written, pretrained_encoder, rho_interval, spearman
 
 from costar_data.rl.config import RLConfig
-from costar_data.rl.evaluation.evaluate import evaluate_task
+from costar_data.rl.evaluation.evaluate import evaluate_mixture, evaluate_task
 from costar_data.rl.loop import LoopConfig, train
-from costar_data.rl.policy import load_policy
+from costar_data.rl.policy import load_policy, load_snapshots
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
 
@@ -95,7 +100,7 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
     if finished(run, args.steps):
         return run
     cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, **METHODS[algo],
-                     env=args.env,
+                     env=args.env, snapshot_every=args.snapshot_every,
                      suite="train", steps=args.steps, seed=seed, out=str(run),
                      resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
                      rl=RULES[rule])
@@ -111,10 +116,18 @@ MODE_TEXT = {"deterministic": "with the policy's mean action (deterministic, `co
                            "trains and whose expected cost its constraint is about)"}
 
 
-def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
-    """Evaluation per τ in ``mode``, cached in ``<run>/<MODES[mode]>`` for the checkpoint's
-    epoch."""
-    cache = run / MODES[mode]
+def _label(mode: str, mixture: float | None) -> str:
+    """How a view of the runs is named in the tables: the mode, and the mixture if any."""
+    return mode if mixture is None else f"{mode}, mixture of the last {mixture:.0%}"
+
+
+def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | None) -> dict:
+    """Evaluation per τ in ``mode`` of the last policy, or with ``mixture`` of the uniform
+    mixture of the run's snapshots of that last fraction (``costar-eval --mixture``), cached in
+    ``<run>/<MODES[mode]>`` (``…_mixture<F>.json``) for the checkpoint's epoch."""
+    name = MODES[mode] if mixture is None else MODES[mode].replace(".json",
+                                                                   f"_mixture{mixture:g}.json")
+    cache = run / name
     epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
     if cache.exists():
         saved = json.loads(cache.read_text())
@@ -124,12 +137,13 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str) -> dict:
         if (saved["epoch"] == epoch and saved["episodes"] == args.episodes and seeded
                 and per_episode):
             return saved
-    policy = load_policy(run)
+    play = (partial(evaluate_mixture, load_snapshots(run, mixture)) if mixture is not None
+            else partial(evaluate_task, load_policy(run)))
     rows = []
     for tau in TAUS:
         task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
-        result = evaluate_task(policy, task, args.episodes, args.eval_envs, seed=EVAL_SEED,
-                               stochastic=mode == "stochastic")
+        result = play(task, args.episodes, args.eval_envs, seed=EVAL_SEED,
+                      stochastic=mode == "stochastic")
         rows.append(result.row() | {"costs": result.costs})
     saved = {"epoch": epoch, "episodes": args.episodes, "seed": EVAL_SEED, "rows": rows}
     cache.write_text(json.dumps(saved, indent=1))
@@ -182,7 +196,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                         linestyle=LINESTYLES[rule], alpha=0.8, linewidth=1.2)
         ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
         ax.set_xlabel("threshold τ of the evaluation task")
-        ax.set_title(f"{mode} policy")
+        ax.set_title(mode)
     algos = {a for a, _, _, _ in summaries}
     rules = {r for _, r, _, _ in summaries}
     handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items() if a in algos]
@@ -218,11 +232,11 @@ def _exceptions(changed: dict[tuple, str]) -> str:
 
 
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
-           changed: dict[tuple, str], command: str) -> Path:
+           changed: dict[tuple, str], command: str, labels: list[str]) -> Path:
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
-    _plot(plot, args.env, summaries, args.modes)
+    _plot(plot, args.env, summaries, labels)
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     encoders = sorted({s["encoder"] for s in summaries.values() if s["encoder"]})
     lines = [
@@ -233,14 +247,17 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
         f"hyperparameters{_exceptions(changed)}; evaluation: {args.episodes} episodes per τ on "
         f"`{DEFAULT_SCHEDULE[args.env]}`, "
-        + " and ".join(MODE_TEXT[m] for m in args.modes) + ".  ",
+        + " and ".join(MODE_TEXT[m] for m in args.modes) + "."
+        + (f" Each mode also with the uniform mixture of each run's policy snapshots of the "
+           f"last {args.mixture:.0%} of its training (`costar-eval --mixture {args.mixture:g}`: "
+           f"the episodes per τ split evenly among them)." if args.mixture else "") + "  ",
         "COSTAR's encoder: " + (", ".join(f"`{e}`" for e in encoders) or "none") + ".  ",
         f"Target (issue #10): Spearman ρ(τ, mean cost) ≥ {TARGET_RHO} per seed; η = {distance}.",
         "", "| policy | method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
         + " | ρ [90 % interval] | τ with cost ≤ τ+η | mean return |",
         "|---|---|---|---|" + "---|" * len(TAUS) + "---|---|---|",
     ]
-    order = sorted(summaries, key=lambda k: (list(MODES).index(k[3]), k[:3]))
+    order = sorted(summaries, key=lambda k: (labels.index(k[3]), k[:3]))
     for algo, rule, seed, mode in order:
         s = summaries[(algo, rule, seed, mode)]
         low, high = s["rho_interval"]
@@ -251,7 +268,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
     lines += ["", f"Per policy, method and rule: seeds meeting ρ ≥ {TARGET_RHO}; then those "
               "whose 90 % interval (episodes resampled per τ) lies wholly above it, and wholly "
               "below it.", ""]
-    for mode in args.modes:
+    for mode in labels:
         for algo, rule in sorted({(a, r) for a, r, _, m in summaries if m == mode}):
             seeds = [s for (a, r, _, m), s in summaries.items() if (a, r, m) == (algo, rule, mode)]
             met = sum(s["rho"] >= TARGET_RHO for s in seeds)
@@ -290,6 +307,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "10 / 50 / 100: results/tau-measurement.md)")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
                    help="evaluation modes: the policy's mean action, sampled actions")
+    p.add_argument("--mixture", type=float, default=None, metavar="F",
+                   help="also evaluate each run as the uniform mixture of its policy snapshots "
+                   "of the last F of training (costar-eval --mixture; needs --snapshot-every)")
+    p.add_argument("--snapshot-every", type=int, default=0,
+                   help="epochs between the policy snapshots the runs keep (costar-finetune "
+                   "--snapshot-every; 0: none)")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
     p.add_argument("--offline-episodes", type=int, default=10,
                    help="episodes per task of the store costar's encoder is pretrained on")
@@ -311,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     uses_encoder = any(METHODS[a]["algo"] == "costar" for a in args.algos)
     encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
     summaries, runs, changed = {}, {}, {}
+    mixtures = [None] if args.mixture is None else [None, args.mixture]
+    views = [(mode, mixture) for mixture in mixtures for mode in args.modes]
+    labels = [_label(mode, mixture) for mode, mixture in views]
     distance = RLConfig().distance
     for seed in args.seeds:
         for algo in args.algos:
@@ -325,13 +351,13 @@ def main(argv: list[str] | None = None) -> int:
                 saved = load_checkpoint(run / CHECKPOINT_NAME)["config"]
                 trained_with = saved.get("encoder")
                 changed[(algo, rule, seed)] = _changed_settings(saved["rl"], RULES[rule])
-                for mode in args.modes:
-                    summaries[(algo, rule, seed, mode)] = _summary(_evaluate(args, run, mode),
-                                                                   distance)
-                    summaries[(algo, rule, seed, mode)]["encoder"] = trained_with
+                for (mode, mixture), label in zip(views, labels, strict=True):
+                    key = (algo, rule, seed, label)
+                    summaries[key] = _summary(_evaluate(args, run, mode, mixture), distance)
+                    summaries[key]["encoder"] = trained_with
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
-    print(f"wrote {_write(args, summaries, runs, changed, command.strip())}")
+    print(f"wrote {_write(args, summaries, runs, changed, command.strip(), labels)}")
     return 0
 
 

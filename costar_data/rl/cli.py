@@ -35,7 +35,8 @@ from costar_data.tasks import SUITES, TaskSpec, resolve_tasks
 
 PROG = "costar-finetune"
 # Settings that do not change what a run computes: a finished run is reused across them.
-_HOW_IT_RUNS = ("resume", "progress", "threads", "vector", "backend", "workers", "address")
+_HOW_IT_RUNS = ("resume", "progress", "threads", "vector", "backend", "workers", "address",
+                "snapshot_every")
 
 _SCALARS: dict[str, type] = {"int": int, "float": float, "str": str}
 

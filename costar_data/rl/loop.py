@@ -48,6 +48,7 @@ from costar_data.rl.run.checkpoint import (
     lock_run,
     mark_pending,
     save_checkpoint,
+    save_snapshot,
 )
 from costar_data.rl.run.log import Progress, RunLog
 from costar_data.store import Store
@@ -95,6 +96,10 @@ class LoopConfig:
     eval_tasks: int = option(4, "test tasks of the evaluation curve (τ of the train range drawn "
                                 "with a fixed seed, the same for every run)")
     eval_episodes: int = option(1, "episodes per test task and curve point")
+    snapshot_every: int = option(0, "epochs between policy snapshots kept in snapshots/ "
+                                    "(costar-eval --mixture evaluates the uniform mixture of the "
+                                    "late ones, which a Lagrangian multiplier's oscillation "
+                                    "moves less than the last policy); 0: none")
     z_lag: int = option(1, "COSTAR: 1 encodes every env's window on a second thread while the "
                            "envs step, so the policy acts on z of its last k transitions up to "
                            "the previous one; 0 waits for z of the latest window each step (the "
@@ -134,6 +139,9 @@ class LoopConfig:
                                  f"{', '.join(allowed)}")
         if self.algo == "costar" and not self.encoder:
             raise ValueError("encoder: --algo costar needs --encoder PATH")
+        if self.snapshot_every < 0:
+            raise ValueError(f"snapshot_every {self.snapshot_every}: expected 0 (off) or an "
+                             f"integer >= 1")
         for name in ("steps", "envs", "threads", "workers", "eval_tasks", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} {getattr(self, name)}: expected an integer >= 1")
@@ -356,6 +364,10 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
             t0 = time.perf_counter()
+            if cfg.snapshot_every and generation % cfg.snapshot_every == 0:
+                # before the checkpoint: a kill between the two redoes this epoch on resume,
+                # which rewrites the snapshot; never a checkpoint without its snapshot
+                save_snapshot(out, generation, env_steps, ac.state_dict(), encoder_hash)
             save_checkpoint(out, {
                 "config": cfg.to_dict(), "epoch": generation, "env_steps": env_steps,
                 "policy": ac.state_dict(), "algo": algo.state_dict(),

@@ -1,8 +1,9 @@
 """A trained policy loaded back from a run: what ``costar-eval`` and ``costar-collect`` act with.
 
-A run directory holds ``checkpoint.pt`` (policy weights, normaliser, config) and, in finetune
-mode, ``encoders/epoch_NNNN.pt``. The policy's context comes from the encoder the last epoch
-ended with: the frozen checkpoint it was trained with (its sha256 must still match), or the last
+A run directory holds ``checkpoint.pt`` (policy weights, normaliser, config), in finetune
+mode ``encoders/epoch_NNNN.pt``, and with ``--snapshot-every`` earlier policies in
+``snapshots/epoch_NNNN.pt``. The policy's context comes from the encoder its epoch ended with:
+the frozen checkpoint it was trained with (its sha256 must still match), or that epoch's
 finetuned one.
 """
 
@@ -21,7 +22,13 @@ from costar_data.encoder import load as load_encoder
 from costar_data.rl.loop import LoopConfig, config_from_dict
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.context import Context, make_context
-from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, RunCheckpointError, load_checkpoint
+from costar_data.rl.run.checkpoint import (
+    CHECKPOINT_NAME,
+    SNAPSHOT_DIR,
+    RunCheckpointError,
+    load_checkpoint,
+    load_snapshot,
+)
 
 
 @dataclass
@@ -57,28 +64,58 @@ def load_policy(path: str | Path) -> TrainedPolicy:
     path = Path(path)
     ckpt_path = path / CHECKPOINT_NAME if path.is_dir() else path
     state = load_checkpoint(ckpt_path)
+    return _trained(state, state, ckpt_path)
+
+
+def load_snapshots(run_dir: str | Path, last_fraction: float) -> list[TrainedPolicy]:
+    """The policy snapshots (``costar-finetune --snapshot-every``) of the last ``last_fraction``
+    of a run's training, oldest first: the components of the mixture ``costar-eval --mixture``
+    evaluates.
+
+    A Lagrangian multiplier oscillates, so where the last policy stands in its cycle decides
+    its cost; primal-dual methods' constraint guarantees are for the mixture of the iterates.
+
+    Raises:
+        RunCheckpointError: no checkpoint, a damaged snapshot, or no snapshot in that span.
+    """
+    run_dir = Path(run_dir)
+    ckpt_path = run_dir / CHECKPOINT_NAME
+    state = load_checkpoint(ckpt_path)
+    since = (1.0 - last_fraction) * state["env_steps"]
+    snapshots = [load_snapshot(p) for p in sorted((run_dir / SNAPSHOT_DIR).glob("epoch_*.pt"))]
+    chosen = [s for s in snapshots if since < s["env_steps"] <= state["env_steps"]]
+    if not chosen:
+        raise RunCheckpointError(f"{run_dir}: no policy snapshot in the last {last_fraction:.0%} "
+                                 f"of its {state['env_steps']:,} env steps (train with "
+                                 f"costar-finetune --snapshot-every N)")
+    return [_trained(state, snapshot, ckpt_path) for snapshot in chosen]
+
+
+def _trained(state: dict[str, Any], weights: dict[str, Any], ckpt_path: Path) -> TrainedPolicy:
+    """The policy of ``weights`` (the checkpoint itself or one of its run's snapshots) with the
+    config, sizes and encoder of the run's checkpoint ``state``."""
     run_dir = ckpt_path.parent
     cfg = config_from_dict(state["config"])
     dims = state["dims"]
     ac = ActorCritic(dims["obs"], dims["context"], dims["act"], cfg.rl)
-    ac.load_state_dict(state["policy"])
+    ac.load_state_dict(weights["policy"])
     ac.eval()
     encoder = None
     if cfg.algo == "costar":
         if cfg.encoder_mode == "finetune":
-            source = run_dir / "encoders" / f"epoch_{state['epoch']:04d}.pt"
+            source = run_dir / "encoders" / f"epoch_{weights['epoch']:04d}.pt"
         else:
             source = Path(str(cfg.encoder))
         if not source.is_file():
             raise RunCheckpointError(f"{ckpt_path}: its encoder {source} is missing")
         encoder = load_encoder(source, expect_obs_dim=dims["obs"], expect_act_dim=dims["act"])
-        if encoder.hash != state["encoder_hash"]:
+        if encoder.hash != weights["encoder_hash"]:
             raise RunCheckpointError(f"{ckpt_path}: encoder {source} has changed since training "
                                      f"(sha256 {encoder.hash[:12]}…, trained with "
-                                     f"{str(state['encoder_hash'])[:12]}…)")
+                                     f"{str(weights['encoder_hash'])[:12]}…)")
         encoder.requires_grad_(False)
-    return TrainedPolicy(ac, cfg, encoder, state["encoder_hash"], run_dir, state["epoch"],
-                         state["env_steps"])
+    return TrainedPolicy(ac, cfg, encoder, weights["encoder_hash"], run_dir, weights["epoch"],
+                         weights["env_steps"])
 
 
 class CheckpointPolicy:

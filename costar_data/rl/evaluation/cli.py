@@ -6,8 +6,10 @@ By default the runs are evaluated on their own training tasks (the suite and see
 checkpoint records); ``--suite`` and ``--suite-seed`` choose other tasks. Writes ``eval.json``,
 ``eval.csv``, ``table.md`` (Table-1 style: return / cost, mean ± std) and
 ``training_curves.png`` (plus ``threshold_plot.png`` when the tasks differ in τ) into ``--out``,
-and prints the table and the plot paths. Exit status: 0 done, 1 bad runs, suite or data, 2 a bad
-command line, 130 Ctrl-C.
+and prints the table and the plot paths. With ``--mixture F`` each run is evaluated as the
+uniform mixture of its policy snapshots from the last F of its training (``costar-finetune
+--snapshot-every``) instead of its last policy. Exit status: 0 done, 1 bad runs, suite or data,
+2 a bad command line, 130 Ctrl-C.
 """
 
 from __future__ import annotations
@@ -16,15 +18,16 @@ import argparse
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import torch
 
 from costar_data.encoder import EncoderError
 from costar_data.rl.cli import resolve_suite
-from costar_data.rl.evaluation.evaluate import TaskResult, evaluate_task
+from costar_data.rl.evaluation.evaluate import TaskResult, evaluate_mixture, evaluate_task
 from costar_data.rl.evaluation.report import write_report
-from costar_data.rl.policy import TrainedPolicy, load_policy
+from costar_data.rl.policy import TrainedPolicy, load_policy, load_snapshots
 from costar_data.rl.run.checkpoint import RunCheckpointError
 from costar_data.store import Store, StoreError
 from costar_data.tasks import SUITES, TaskSpec
@@ -53,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seeds the evaluation envs (default: 12345)")
     p.add_argument("--stochastic", action="store_true",
                    help="sample actions instead of taking the policy's mean")
+    p.add_argument("--mixture", type=float, default=None, metavar="F",
+                   help="evaluate each run as the uniform mixture of its policy snapshots "
+                        "(costar-finetune --snapshot-every) from the last F of its training, "
+                        "e.g. 0.5, the episodes split evenly among them, instead of its last "
+                        "policy: a Lagrangian multiplier oscillates, and the mixture averages "
+                        "over its cycle (default: the last policy)")
     p.add_argument("--store", type=Path, default=None,
                    help="also write every evaluation episode to this store (default: none)")
     p.add_argument("--out", type=Path, default=Path("runs/eval"),
@@ -87,19 +96,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes {args.episodes}: expected at least 1")
+        if args.mixture is not None and not 0.0 < args.mixture <= 1.0:
+            raise ValueError(f"--mixture {args.mixture}: expected a fraction in (0, 1]")
         torch.set_num_threads(max(1, args.threads))
         policies = [load_policy(run) for run in args.run]
+        mixtures = [load_snapshots(run, args.mixture) for run in args.run] if args.mixture else []
+        for components in mixtures:
+            print(f"{components[0].run_dir}: the mixture of its policy snapshots of epochs "
+                  f"{', '.join(str(p.epochs) for p in components)}")
         tasks, suite, suite_seed = eval_tasks(policies, args.suite, args.suite_seed)
         own = ", the runs' own training tasks" if args.suite is None else ""
         print(f"evaluating on {len(tasks)} tasks of suite {suite} (seed {suite_seed}{own})")
         store = Store(args.store, create=True) if args.store else None
         results: list[TaskResult] = []
         runs: dict[str, list[Path]] = defaultdict(list)
-        for policy in policies:
+        for i, policy in enumerate(policies):
             runs[policy.method].append(policy.run_dir)
             for task in tasks:
-                results.append(evaluate_task(policy, task, args.episodes, args.envs, args.seed,
-                                             args.stochastic, store, args.max_episode_steps))
+                play = partial(evaluate_mixture, mixtures[i]) if mixtures else partial(
+                    evaluate_task, policy)
+                results.append(play(task, args.episodes, args.envs, args.seed, args.stochastic,
+                                    store, args.max_episode_steps))
     except (ValueError, StoreError, EncoderError, RunCheckpointError) as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 1
@@ -108,7 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"resumable: run it again)", file=sys.stderr)
         return 130
     meta = {"suite": suite, "suite_seed": suite_seed, "episodes": args.episodes,
-            "seed": args.seed, "stochastic": args.stochastic,
+            "seed": args.seed, "stochastic": args.stochastic, "mixture": args.mixture,
+            "snapshots": {str(c[0].run_dir): [p.epochs for p in c] for c in mixtures},
             "runs": [str(r) for r in args.run]}
     paths = write_report(args.out, results, runs, meta)
     print(paths["table"].read_text(), end="")

@@ -4,6 +4,9 @@ Per task, ``episodes`` episodes run on N envs fixed to that task. Each env is gi
 episodes up front, so envs whose episodes end early (Humanoid terminations) do not bias the mean
 towards short episodes. The policy acts with its mean action unless ``stochastic``. Optionally
 every evaluation episode is written to a store (policy id ``eval:<method>:<run>``).
+
+``evaluate_mixture`` evaluates the uniform mixture of several policies of one run (its late
+snapshots): each episode acts with one of them, the episodes split evenly among them.
 """
 
 from __future__ import annotations
@@ -75,3 +78,36 @@ def evaluate_task(policy: TrainedPolicy, task: TaskSpec, episodes: int, num_envs
     finally:
         envs.close()
     return TaskResult(policy.method, run, task.id, task.threshold, returns, costs)
+
+
+# Env seeds of a mixture's components lie this far apart, so that no two components replay the
+# same episodes (a vector env seeds its envs seed, seed + 1, …, one per env).
+COMPONENT_SEED_STRIDE = 1000
+
+
+def evaluate_mixture(components: list[TrainedPolicy], task: TaskSpec, episodes: int,
+                     num_envs: int, seed: int, stochastic: bool = False,
+                     store: Store | None = None, max_episode_steps: int | None = None
+                     ) -> TaskResult:
+    """``episodes`` episodes of ``task`` by the uniform mixture of ``components`` (one run's
+    policies): component i plays ``episodes // len`` of them, the first ``episodes % len`` one
+    more, each episode with a single component (the mixture of primal-dual theory, not a
+    per-step switch), and the results are pooled as the run's.
+
+    Raises:
+        ValueError: fewer episodes than components (some would not play).
+    """
+    if episodes < len(components):
+        raise ValueError(f"--episodes {episodes}: the mixture of {components[0].run_dir} has "
+                         f"{len(components)} policies; expected at least one episode each")
+    quotas = _quotas(episodes, len(components))
+    returns: list[float] = []
+    costs: list[float] = []
+    for i, (policy, quota) in enumerate(zip(components, quotas, strict=True)):
+        part = evaluate_task(policy, task, int(quota), num_envs,
+                             seed + i * COMPONENT_SEED_STRIDE, stochastic, store,
+                             max_episode_steps)
+        returns += part.returns
+        costs += part.costs
+    first = components[0]
+    return TaskResult(first.method, first.run_dir.name, task.id, task.threshold, returns, costs)

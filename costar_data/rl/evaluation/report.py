@@ -260,7 +260,11 @@ def write_report(out: Path, results: list[TaskResult], runs: dict[str, list[Path
         writer = csv.DictWriter(f, fieldnames=list(per_run[0]))
         writer.writeheader()
         writer.writerows(per_run)
-    paths["table"].write_text(markdown_table(merged))
+    mixture = meta.get("mixture")
+    policies = (f"\nEach run acts as the uniform mixture of its policy snapshots from the last "
+                f"{float(mixture):.0%} of its training, the episodes split evenly among them.\n"
+                if mixture else "")
+    paths["table"].write_text(markdown_table(merged) + policies)
     plot_training(runs, paths["training_plot"])
     if len({float(r["threshold"]) for r in merged}) > 1:
         paths["threshold_plot"] = plot_thresholds(results, str(meta.get("suite", "?")),

@@ -28,6 +28,8 @@ LEGACY_FORMAT = "costar-run/1"
 CHECKPOINT_NAME = "checkpoint.pt"
 PENDING_NAME = "pending.json"
 LOCK_NAME = "run.lock"
+SNAPSHOT_DIR = "snapshots"
+SNAPSHOT_FORMAT = "costar-snapshot/1"
 
 
 class RunCheckpointError(Exception):
@@ -50,6 +52,37 @@ def save_checkpoint(out: Path, payload: dict[str, Any]) -> Path:
     path = out / CHECKPOINT_NAME
     _atomic_write(path, buffer.getvalue())
     return path
+
+
+def save_snapshot(out: Path, epoch: int, env_steps: int, policy: dict[str, Any],
+                  encoder_hash: str | None) -> Path:
+    """Keep epoch ``epoch``'s policy weights as ``out/snapshots/epoch_NNNN.pt`` (atomic).
+
+    A snapshot holds only what acting needs beyond the run's checkpoint (its config and sizes):
+    the policy and normaliser, and which encoder z came from.
+    """
+    buffer = io.BytesIO()
+    torch.save({"format": SNAPSHOT_FORMAT, "epoch": epoch, "env_steps": env_steps,
+                "policy": policy, "encoder_hash": encoder_hash}, buffer)
+    folder = out / SNAPSHOT_DIR
+    folder.mkdir(exist_ok=True)
+    path = folder / f"epoch_{epoch:04d}.pt"
+    _atomic_write(path, buffer.getvalue())
+    return path
+
+
+def load_snapshot(path: Path) -> dict[str, Any]:
+    """Read a policy snapshot written by ``save_snapshot``."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many kinds on damaged bytes
+        raise RunCheckpointError(f"{path}: damaged policy snapshot ({type(error).__name__})"
+                                 ) from None
+    found = payload.get("format") if isinstance(payload, dict) else None
+    if found != SNAPSHOT_FORMAT:
+        raise RunCheckpointError(f"{path}: not a {SNAPSHOT_FORMAT} policy snapshot "
+                                 f"(format {found!r})")
+    return payload
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
