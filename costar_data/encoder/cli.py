@@ -20,6 +20,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from costar_data.encoder.checkpoint import load
 from costar_data.encoder.config import EncoderConfig, PretrainConfig
 from costar_data.encoder.data import open_store, store_fingerprint
@@ -62,6 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "and --groups is per rank (docs/SCALING.md).")
     _add_fields(parser, PretrainConfig, "run")
     _add_fields(parser, EncoderConfig, "model")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch intra-op threads (default: torch's own, one per core). "
+                             "Pass 1 on a machine busy with other runs: beside 3 training runs "
+                             "on 2 cores, torch's default took about 6 times the CPU time of "
+                             "one thread")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -106,6 +113,10 @@ def _damaged(run: PretrainConfig) -> set[str]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f"--threads {args.threads}: expected an integer >= 1")
+            torch.set_num_threads(args.threads)
         run_config, model_config = _configs(args)
         reused = _already_trained(run_config, model_config)
         if reused is not None:

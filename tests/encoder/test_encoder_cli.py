@@ -36,6 +36,16 @@ def test_console_script_trains_and_writes_outputs(train_store: Path, tmp_path: P
     assert encoder.metadata["metrics"]["pretrain_config"]["steps"] == 3
 
 
+def test_threads_sets_torchs_intra_op_threads(train_store: Path, tmp_path: Path) -> None:
+    before = torch.get_num_threads()
+    try:
+        code = main(["--store", str(train_store), "--out", str(tmp_path / "run"), "--steps",
+                     "2", "--threads", "1", *SMALL_FLAGS])
+        assert code == 0 and torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_every_config_field_has_a_flag_with_its_help() -> None:
     text = build_parser().format_help()
     for cls in (PretrainConfig, EncoderConfig):
@@ -51,6 +61,7 @@ def test_every_config_field_has_a_flag_with_its_help() -> None:
     (["--heads", "3"], "heads = 3: expected a divisor of width=32"),
     (["--batch-tasks", "1"], "batch_tasks = 1: expected an integer >= 2"),
     (["--eval-windows", "3"], "eval_windows = 3: expected an even integer >= 2"),
+    (["--threads", "0"], "--threads 0: expected an integer >= 1"),
 ])
 def test_bad_flags_fail_in_one_line(argv: list[str], message: str, capsys, tmp_path) -> None:
     assert _exit_code(["--out", str(tmp_path / "out"), *argv]) == 1
