@@ -17,7 +17,8 @@ with the step on the violating tasks' cost alone while any violates, ``RLConfig.
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
 the same with PID-controlled multipliers; ``pooled``: one
 decision for all tasks, the ablation) and seed,
-one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite, then
+one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite (or
+``--suite``), then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
 (``costar_data.rl.evaluation.evaluate.evaluate_task``, what ``costar-eval`` runs), with the
 policy's mean action (``costar-eval``'s default) and with sampled actions (``--stochastic``: the
@@ -62,7 +63,7 @@ from costar_data.rl.evaluation.evaluate import evaluate_mixture, evaluate_task
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.rl.policy import load_policy, load_snapshots
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
-from costar_data.tasks import DEFAULT_SCHEDULE, TaskSpec
+from costar_data.tasks import DEFAULT_SCHEDULE, SUITES, TRAIN_TAU_RANGE, TaskSpec, suite
 
 RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
@@ -101,7 +102,7 @@ def _train(args: argparse.Namespace, root: Path, algo: str, rule: str, seed: int
         return run
     cfg = LoopConfig(store=str(root / "online-store"), encoder=encoder, **METHODS[algo],
                      env=args.env, snapshot_every=args.snapshot_every,
-                     suite="train", steps=args.steps, seed=seed, out=str(run),
+                     suite=args.suite, steps=args.steps, seed=seed, out=str(run),
                      resume=(run / CHECKPOINT_NAME).exists(), progress=not args.quiet,
                      rl=RULES[rule])
     train(cfg)
@@ -212,6 +213,14 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     plt.close(fig)
 
 
+def _suite_text(args: argparse.Namespace) -> str:
+    """The training suite's τ, as the header states them."""
+    if args.suite == "train":
+        low, high = TRAIN_TAU_RANGE
+        return f"8 τ ~ U[{low:g}, {high:g}]"
+    return "τ " + ", ".join(f"{t.threshold:g}" for t in suite(args.suite, args.env))
+
+
 def _changed_settings(saved_rl: dict, rule: RLConfig) -> str:
     """The RL settings a run was trained with that its rule's config does not set (a run
     trained by hand with other flags, then reported here), as ``name=value, …``."""
@@ -244,7 +253,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         f"Command: `{command}`  ",
         f"Run: {now}; machine {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}  ",
-        f"Training: `costar-finetune` on the `train` suite (8 τ ~ U[20, 30]), default "
+        f"Training: `costar-finetune` on the `{args.suite}` suite ({_suite_text(args)}), default "
         f"hyperparameters{_exceptions(changed)}; evaluation: {args.episodes} episodes per τ on "
         f"`{DEFAULT_SCHEDULE[args.env]}`, "
         + " and ".join(MODE_TEXT[m] for m in args.modes) + "."
@@ -297,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", default="SwimmerVelocity", help="environment family")
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per training run")
+    p.add_argument("--suite", default="train", choices=list(SUITES),
+                   help="training suite of the runs (the evaluation is always the τ grid on the "
+                   "training schedule)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
     p.add_argument("--algos", nargs="+", default=["mcrpo", "costar"],
                    choices=list(METHODS), help="methods")
@@ -349,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
                              encoder if METHODS[algo]["algo"] == "costar" else None)
                 runs[(algo, rule, seed)] = run
                 saved = load_checkpoint(run / CHECKPOINT_NAME)["config"]
+                if saved["suite"] != args.suite:
+                    raise SystemExit(f"{run}: trained on suite {saved['suite']!r}, this report "
+                                     f"is of --suite {args.suite}")
                 trained_with = saved.get("encoder")
                 changed[(algo, rule, seed)] = _changed_settings(saved["rl"], RULES[rule])
                 for (mode, mixture), label in zip(views, labels, strict=True):
