@@ -288,7 +288,8 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
                          f"interval above: {above}, below: {below}")
     lines += ["", f"![cost against τ]({plot.name})", "",
               "Training curves (progress.csv, sampled actions, the training tasks' τ), per "
-              "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of 8 / "
+              "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of "
+              f"{len(suite(args.suite, args.env))} / "
               "mean Lagrange multiplier (– under a switching rule).", "",
               "| method | constraint | seed | Q1 | Q2 | Q3 | Q4 |", "|---|---|---|---|---|---|---|"]
     for (algo, rule, seed), run in sorted(runs.items()):
