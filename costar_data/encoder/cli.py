@@ -66,9 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fields(parser, EncoderConfig, "model")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch intra-op threads (default: torch's own, one per core). "
-                             "Pass 1 on a machine busy with other runs: beside 3 training runs "
-                             "on 2 cores, torch's default took about 6 times the CPU time of "
-                             "one thread")
+                             "Pass 1 on a machine busy with other runs, where more threads "
+                             "contend for the same cores")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 

@@ -112,9 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs: dict[str, list[Path]] = defaultdict(list)
         for i, policy in enumerate(policies):
             runs[policy.method].append(policy.run_dir)
+            play = (partial(evaluate_mixture, mixtures[i]) if mixtures
+                    else partial(evaluate_task, policy))
             for task in tasks:
-                play = partial(evaluate_mixture, mixtures[i]) if mixtures else partial(
-                    evaluate_task, policy)
                 results.append(play(task, args.episodes, args.envs, args.seed, args.stochastic,
                                     store, args.max_episode_steps))
     except (ValueError, StoreError, EncoderError, RunCheckpointError) as error:

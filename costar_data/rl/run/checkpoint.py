@@ -45,13 +45,25 @@ def _atomic_write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def save_checkpoint(out: Path, payload: dict[str, Any]) -> Path:
-    """Write ``out/checkpoint.pt`` atomically (a kill leaves the previous one intact)."""
+def _save(path: Path, payload: dict[str, Any]) -> Path:
     buffer = io.BytesIO()
-    torch.save({"format": FORMAT, **payload}, buffer)
-    path = out / CHECKPOINT_NAME
+    torch.save(payload, buffer)
     _atomic_write(path, buffer.getvalue())
     return path
+
+
+def _load(path: Path, what: str) -> Any:
+    """``torch.load`` with ``weights_only`` (nothing in the file can run code); damaged bytes
+    are one ``RunCheckpointError`` naming the file and ``what`` it should be."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many kinds on damaged bytes
+        raise RunCheckpointError(f"{path}: damaged {what} ({type(error).__name__})") from None
+
+
+def save_checkpoint(out: Path, payload: dict[str, Any]) -> Path:
+    """Write ``out/checkpoint.pt`` atomically (a kill leaves the previous one intact)."""
+    return _save(out / CHECKPOINT_NAME, {"format": FORMAT, **payload})
 
 
 def save_snapshot(out: Path, epoch: int, env_steps: int, policy: dict[str, Any],
@@ -61,23 +73,16 @@ def save_snapshot(out: Path, epoch: int, env_steps: int, policy: dict[str, Any],
     A snapshot holds only what acting needs beyond the run's checkpoint (its config and sizes):
     the policy and normaliser, and which encoder z came from.
     """
-    buffer = io.BytesIO()
-    torch.save({"format": SNAPSHOT_FORMAT, "epoch": epoch, "env_steps": env_steps,
-                "policy": policy, "encoder_hash": encoder_hash}, buffer)
     folder = out / SNAPSHOT_DIR
     folder.mkdir(exist_ok=True)
-    path = folder / f"epoch_{epoch:04d}.pt"
-    _atomic_write(path, buffer.getvalue())
-    return path
+    return _save(folder / f"epoch_{epoch:04d}.pt",
+                 {"format": SNAPSHOT_FORMAT, "epoch": epoch, "env_steps": env_steps,
+                  "policy": policy, "encoder_hash": encoder_hash})
 
 
 def load_snapshot(path: Path) -> dict[str, Any]:
     """Read a policy snapshot written by ``save_snapshot``."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises many kinds on damaged bytes
-        raise RunCheckpointError(f"{path}: damaged policy snapshot ({type(error).__name__})"
-                                 ) from None
+    payload = _load(path, "policy snapshot")
     found = payload.get("format") if isinstance(payload, dict) else None
     if found != SNAPSHOT_FORMAT:
         raise RunCheckpointError(f"{path}: not a {SNAPSHOT_FORMAT} policy snapshot "
@@ -89,11 +94,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     """Read a run checkpoint (``weights_only``: nothing in it can run code)."""
     if not path.is_file():
         raise RunCheckpointError(f"{path}: no run checkpoint (expected a costar-finetune run)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises many kinds on damaged bytes
-        reason = type(error).__name__
-        raise RunCheckpointError(f"{path}: damaged run checkpoint ({reason})") from None
+    payload = _load(path, "run checkpoint")
     found = payload.get("format") if isinstance(payload, dict) else None
     if found == LEGACY_FORMAT and _has_per_task_state(payload):
         return payload | {"format": FORMAT}
