@@ -74,6 +74,8 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
          "pooled": RLConfig(constraint="pooled")}
 # name → the LoopConfig settings that make the method
 METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
+           # MCRPO on the remaining budget τ − (cost so far) instead of τ (BudgetContext)
+           "mcrpo-budget": {"algo": "mcrpo", "threshold_input": "budget"},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window

@@ -34,7 +34,13 @@ from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.backends import BACKENDS, LocalRollouts, Rollouts, worker_specs
-from costar_data.rl.rollout.context import DEFAULT_CONTEXT, Context, ContextOptions, make_context
+from costar_data.rl.rollout.context import (
+    DEFAULT_CONTEXT,
+    THRESHOLD_INPUTS,
+    Context,
+    ContextOptions,
+    make_context,
+)
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
 from costar_data.rl.rollout.runner import TIMING_BUCKETS
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
@@ -126,13 +132,19 @@ class LoopConfig:
                                   "z changes on 3.5 percent of within-constraint steps and follows "
                                   "the switch in 22.5 / 17 steps "
                                   "(benchmarks/results/z-views-PointGoal.md)")
+    threshold_input: str = option("tau", "how τ enters the context of the baselines (and of "
+                                         "COSTAR with --tau-input): tau, the task's threshold; "
+                                         "budget, the episode's remaining budget τ minus its "
+                                         "cost so far, a state training episodes pass through "
+                                         "for any τ below theirs", THRESHOLD_INPUTS)
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
 
     def __post_init__(self) -> None:
         choices = {"algo": ALGOS, "encoder_mode": ENCODER_MODES, "vector": VECTOR_MODES,
-                   "backend": BACKENDS, "z_source": Z_SOURCES}
+                   "backend": BACKENDS, "z_source": Z_SOURCES,
+                   "threshold_input": THRESHOLD_INPUTS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of "
@@ -148,6 +160,9 @@ class LoopConfig:
         if self.tau_input and self.algo != "costar":
             raise ValueError(f"tau_input: only --algo costar has a z to put τ beside "
                              f"(--algo {self.algo} acts on τ alone)")
+        if self.threshold_input != "tau" and self.algo == "costar" and not self.tau_input:
+            raise ValueError(f"threshold_input {self.threshold_input}: COSTAR's context is z "
+                             f"alone; add --tau-input to give it the budget beside z")
         if self.z_source != "own" and self.algo != "costar":
             raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
                              f"(--algo {self.algo} acts on τ alone)")
@@ -185,7 +200,8 @@ class LoopConfig:
     @property
     def context_options(self) -> ContextOptions:
         """What the run's contexts (rollouts, evaluation curve, ``costar-eval``) are made with."""
-        return ContextOptions(self.z_lag, self.tau_input, self.z_source, self.z_hold_radius)
+        return ContextOptions(self.z_lag, self.tau_input, self.z_source, self.z_hold_radius,
+                              self.threshold_input)
 
 
 @dataclass
@@ -407,5 +423,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("tau_input", False)  # runs from before the [z, τ] context
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
     data.setdefault("z_hold_radius", DEFAULT_CONTEXT.z_hold_radius)  # runs from before it
+    data.setdefault("threshold_input", "tau")  # runs from before the budget input
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

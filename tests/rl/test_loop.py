@@ -106,6 +106,17 @@ def test_costar_with_tau_input_acts_on_z_and_tau(tmp_path, encoder_path):
         _cfg(tmp_path, algo="mcrpo", tau_input=True)
 
 
+def test_budget_input_trains_and_evaluates_on_the_budget(tmp_path, encoder_path):
+    train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget", steps=EPOCH))
+    trained = load_policy(tmp_path / "run")  # evaluation rebuilds the same context
+    assert trained.config.threshold_input == "budget"
+    assert type(trained.context(2)).__name__ == "BudgetContext"
+    with pytest.raises(ValueError, match="add --tau-input to give it the budget beside z"):
+        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), threshold_input="budget")
+    with pytest.raises(ValueError, match="threshold_input 'left': expected one of tau, budget"):
+        _cfg(tmp_path, algo="mcrpo", threshold_input="left")
+
+
 @pytest.mark.parametrize("source", ["other-env", "held", "held-until-moved"])
 def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, encoder_path,
                                                                     source):

@@ -8,8 +8,10 @@ normalises and embeds its token features), and the window keeps the prepared tok
 prepares N tokens instead of N·k; all envs' windows then go through the encoder in one batched call
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone, and ``ZTauContext``
-(COSTAR with ``--tau-input``) over both, [z, τ]. ``rollout.z_sources`` holds the diagnostic
-views of z (``--z-source``) that take one thing out of it.
+(COSTAR with ``--tau-input``) over both, [z, τ]. ``BudgetContext`` (``--threshold-input
+budget``) puts the episode's remaining budget τ − (cost so far) where τ would be.
+``rollout.z_sources`` holds the diagnostic views of z (``--z-source``) that take one thing out
+of it.
 
 With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
 the new windows to that thread and takes the z of the windows one transition older, so the
@@ -121,16 +123,18 @@ class _Method(nn.Module):
 
 @dataclass(frozen=True)
 class ContextOptions:
-    """How a COSTAR run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input``,
-    ``z_source`` and ``z_hold_radius``); what every place that builds a run's context needs
-    besides the encoder."""
+    """How a run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input``, ``z_source``,
+    ``z_hold_radius`` and ``threshold_input``); what every place that builds a run's context
+    needs besides the encoder."""
 
     z_lag: int = 0
     tau_input: bool = False
     z_source: str = "own"
     z_hold_radius: float = 2.0
+    threshold_input: str = "tau"
 
 
+THRESHOLD_INPUTS = ("tau", "budget")
 DEFAULT_CONTEXT = ContextOptions()  # COSTAR's z of each env's latest window, τ not beside it
 
 
@@ -138,12 +142,16 @@ def make_context(num_envs: int, encoder: Encoder | None,
                  options: ContextOptions = DEFAULT_CONTEXT) -> Context:
     """z of each env's window (COSTAR, ``encoder`` given; with ``tau_input``, [z, τ]; with a
     ``z_source`` other than ``own``, a diagnostic view of z: ``rollout.z_sources``) or its τ
-    (MCRPO/MCUP)."""
+    (MCRPO/MCUP); τ is the remaining budget where ``threshold_input`` is ``budget``."""
+    if options.threshold_input not in THRESHOLD_INPUTS:
+        raise ValueError(f"threshold_input {options.threshold_input!r}: expected one of "
+                         f"{', '.join(THRESHOLD_INPUTS)}")
+    threshold = (BudgetContext if options.threshold_input == "budget" else ThresholdContext)
     if encoder is None:
-        return ThresholdContext(num_envs)
+        return threshold(num_envs)
     window = z_view(WindowContext(num_envs, encoder, lag=options.z_lag), options.z_source,
                     options.z_lag, options.z_hold_radius)
-    return ZTauContext(window, ThresholdContext(num_envs)) if options.tau_input else window
+    return ZTauContext(window, threshold(num_envs)) if options.tau_input else window
 
 
 class ThresholdContext:
@@ -175,6 +183,23 @@ class ThresholdContext:
 
     def settle(self) -> None:
         """Nothing runs in the background."""
+
+
+class BudgetContext(ThresholdContext):
+    """Context = the episode's remaining budget τ − (cost so far), one number per env
+    (``--threshold-input budget``).
+
+    τ itself is a constant the policy sees only inside the training τ range, and a network does
+    not extrapolate it: MCRPO trained on τ 20–30 spends 0.64–1.09 times as much at τ = 10 as
+    at 25 (benchmarks/results/tau-behaviour-mixture-PointGoal-4m.md). A τ = 10 episode starts
+    at a budget of 10, which a training episode reaches once it has spent 10–20 of its τ, so
+    a low τ is a state seen in training, not a new input (the state augmentation of Sauté RL,
+    Sootla et al. 2022, without its reward shaping)."""
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        """The step's cost comes off each env's budget."""
+        self._tau[:, 0] -= torch.as_tensor(np.asarray(cost, np.float32))
 
 
 class WindowContext:
@@ -312,6 +337,11 @@ class ZTauContext(WindowView):
     def begin(self, thresholds: np.ndarray) -> None:
         super().begin(thresholds)
         self.threshold.begin(thresholds)
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        super().observe(obs, action, reward, next_obs, cost, threshold)
+        self.threshold.observe(obs, action, reward, next_obs, cost, threshold)
 
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
         super().end_episodes(done, thresholds)

@@ -12,6 +12,7 @@ from costar_data.encoder.config import EncoderConfig
 from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.rl.rollout.context import (
+    BudgetContext,
     ContextOptions,
     ThresholdContext,
     TracedCalls,
@@ -100,6 +101,39 @@ def test_threshold_context_follows_the_task():
     np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [20.0, 25.0, 30.0])
     ctx.end_episodes(np.array([True, False, False]), np.array([40.0, 99.0, 99.0]))
     np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [40.0, 25.0, 30.0])
+
+
+def test_budget_context_is_tau_less_the_cost_so_far():
+    ctx = make_context(3, None, ContextOptions(threshold_input="budget"))
+    assert isinstance(ctx, BudgetContext) and ctx.dim == 1
+    ctx.begin(np.array([20.0, 25.0, 30.0]))
+    np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [20.0, 25.0, 30.0])
+    for t in range(3):  # costs (t + 1) · (env + 1): 6, 12, 18 in all
+        ctx.observe(**_costs(3, t))
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [14.0, 13.0, 12.0])
+    ctx.end_episodes(np.array([False, True, False]), np.array([99.0, 40.0, 99.0]))
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [14.0, 40.0, 12.0])
+    ctx.observe(**_costs(3, 0))  # an overspent budget goes on below zero
+    ctx.observe(**_costs(3, 20))
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [-8.0, -4.0, -54.0])
+
+
+def test_z_budget_context_puts_the_budget_beside_z():
+    k, n = 4, 2
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(tau_input=True,
+                                                         threshold_input="budget"))
+    assert isinstance(ctx, ZTauContext) and ctx.dim == 3 + 1
+    ctx.begin(np.array([20.0, 30.0]))
+    for t in range(2):
+        ctx.observe(**_costs(n, t))
+    value = ctx.value().numpy()
+    np.testing.assert_allclose(value[:, 1], [3.0, 6.0])  # z: the window's cost
+    np.testing.assert_allclose(value[:, 3], [17.0, 24.0])  # τ less the same cost
+
+
+def test_unknown_threshold_input_is_refused():
+    with pytest.raises(ValueError, match="threshold_input 'left'"):
+        make_context(2, None, ContextOptions(threshold_input="left"))
 
 
 def test_z_tau_context_puts_the_task_tau_beside_z():

@@ -8,7 +8,7 @@ import torch
 from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.rollout.buffer import Rollout
-from costar_data.rl.rollout.context import ThresholdContext
+from costar_data.rl.rollout.context import BudgetContext, ThresholdContext
 from costar_data.rl.rollout.runner import EnvStepper, Runner
 from costar_data.rl.rollout.vec_env import make_vector_env
 from costar_data.tasks import suite
@@ -63,3 +63,26 @@ def test_rollout_batch_matches_what_the_policy_did():
     assert abs(float(adv.mean())) < 1e-5 and abs(float(adv.std(unbiased=False)) - 1) < 1e-4
     # every stored input is normalised, the first step's too: τ (raw 20-30) is not seen raw
     assert float(batch.x[:, -1].abs().max()) < 5.0
+
+
+def test_budget_input_is_each_episodes_tau_less_its_cost_so_far():
+    """What the policy acts on with ``--threshold-input budget``, on real PointGoal steps."""
+    torch.manual_seed(0)
+    tasks = suite("train", "PointGoal")[:3]
+    envs = make_vector_env(tasks, 3, seed=1, max_episode_steps=100)  # seed 1: a hazard by step 80
+    ac = ActorCritic(44, 1, 2, RLConfig(hidden_sizes=(16,), obs_normalize=False))
+    stepper = EnvStepper(envs, ac, BudgetContext(3), 100, "test", update_norm=False)
+    stepper.reset(seed=1)
+    budget = stepper.recorder.thresholds().copy()
+    spent, ended = 0.0, 0
+    for _ in range(200):
+        step = stepper.step()
+        np.testing.assert_allclose(step.x[:, -1].numpy(), budget, rtol=1e-6)
+        budget -= step.cost
+        # s' of the step (what a truncated episode bootstraps from) has the cost taken off
+        np.testing.assert_allclose(step.next_x[:, -1].numpy(), budget, rtol=1e-6)
+        spent += float(step.cost.sum())
+        ended += len(stepper.end_episodes(step, generation=1))
+        budget[step.done] = stepper.recorder.thresholds()[step.done]
+    envs.close()
+    assert spent > 0 and ended == 6  # costs were paid, and budgets reset at every episode end
