@@ -4,7 +4,8 @@
     python benchmarks/tau_behaviour.py --env PointGoal --steps 200000 --seeds 0
     python benchmarks/conditioning.py behaviour ...          # the same, as part of conditioning
 
-For each method (``mcrpo``: CRPO on (s, τ); ``costar``: CRPO on (s, z), frozen encoder;
+For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ − cost so far),
+``costar-finetune --threshold-input budget``; ``costar``: CRPO on (s, z), frozen encoder;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -25,9 +26,11 @@ policy's mean action (``costar-eval``'s default) and with sampled actions (``--s
 policy CRPO trains and constrains), 100 episodes per τ. Reported per run and mode: mean episodic
 cost per τ, Spearman ρ between τ and that mean (target ρ ≥ 0.8 per seed) with a 90 % bootstrap
 interval (``_runs.rho_interval``), the share of τ whose mean cost is within τ + η, and the mean
-return. Episodic cost is heavy-tailed (std ≈ 1.4 × mean on PointGoal), so at the 10 episodes per
-τ of the results before 2026-12-22 a policy whose expected cost is exactly τ measures ρ ≥ 0.8
-39 % of the time; at 50, 93 %; at 100, 99 % (``tau_measurement.py``,
+return; then issue #11's constraint table: the (task, seed) pairs within τ + η on each run's own
+training tasks (``--train-episodes`` each) and on the grid's OOD τ 10, 15, 35, 40, and the
+ratio cost(10) / cost(25). Episodic cost is heavy-tailed (std ≈ 1.4 × mean on PointGoal), so
+at the 10 episodes per τ of the results before 2026-12-22 a policy whose expected cost is
+exactly τ measures ρ ≥ 0.8 39 % of the time; at 50, 93 %; at 100, 99 % (``tau_measurement.py``,
 ``results/tau-measurement.md``).
 With ``--snapshot-every N`` the runs keep a policy snapshot every N epochs, and ``--mixture F``
 also evaluates each run as the uniform mixture of its snapshots of the last F of its training
@@ -63,7 +66,14 @@ from costar_data.rl.evaluation.evaluate import evaluate_mixture, evaluate_task
 from costar_data.rl.loop import LoopConfig, train
 from costar_data.rl.policy import load_policy, load_snapshots
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
-from costar_data.tasks import DEFAULT_SCHEDULE, SUITES, TRAIN_TAU_RANGE, TaskSpec, suite
+from costar_data.tasks import (
+    DEFAULT_SCHEDULE,
+    SUITES,
+    TRAIN_TAU_RANGE,
+    TaskSpec,
+    resolve_tasks,
+    suite,
+)
 
 RESULTS = Path(__file__).parent / "results"
 TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
@@ -124,12 +134,20 @@ def _label(mode: str, mixture: float | None) -> str:
     return mode if mixture is None else f"{mode}, mixture of the last {mixture:.0%}"
 
 
-def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | None) -> dict:
-    """Evaluation per τ in ``mode`` of the last policy, or with ``mixture`` of the uniform
-    mixture of the run's snapshots of that last fraction (``costar-eval --mixture``), cached in
-    ``<run>/<MODES[mode]>`` (``…_mixture<F>.json``) for the checkpoint's epoch."""
+def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | None,
+              tasks: list[TaskSpec] | None = None) -> dict:
+    """Evaluation in ``mode`` of the last policy, or with ``mixture`` of the uniform mixture of
+    the run's snapshots of that last fraction (``costar-eval --mixture``): per τ of the grid
+    (``--episodes`` each), or with ``tasks`` on those (``--train-episodes`` each). Cached in
+    ``<run>/<MODES[mode]>`` (``train_eval…`` for ``tasks``, ``…_mixture<F>.json``) for the
+    checkpoint's epoch."""
     name = MODES[mode] if mixture is None else MODES[mode].replace(".json",
                                                                    f"_mixture{mixture:g}.json")
+    if tasks is None:
+        tasks = [TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau) for tau in TAUS]
+        episodes = args.episodes
+    else:
+        name, episodes = name.replace("tau_eval", "train_eval"), args.train_episodes
     cache = run / name
     epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
     if cache.exists():
@@ -137,18 +155,17 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | N
         # stochastic evaluations repeat only since their noise is seeded (EVAL_SEED)
         seeded = mode == "deterministic" or saved.get("seed") == EVAL_SEED
         per_episode = all("costs" in row for row in saved["rows"])  # for ρ's interval
-        if (saved["epoch"] == epoch and saved["episodes"] == args.episodes and seeded
-                and per_episode):
+        if (saved["epoch"] == epoch and saved["episodes"] == episodes and seeded
+                and per_episode and [r["task"] for r in saved["rows"]] == [t.id for t in tasks]):
             return saved
     play = (partial(evaluate_mixture, load_snapshots(run, mixture)) if mixture is not None
             else partial(evaluate_task, load_policy(run)))
     rows = []
-    for tau in TAUS:
-        task = TaskSpec(args.env, DEFAULT_SCHEDULE[args.env], tau)
-        result = play(task, args.episodes, args.eval_envs, seed=EVAL_SEED,
+    for task in tasks:
+        result = play(task, episodes, args.eval_envs, seed=EVAL_SEED,
                       stochastic=mode == "stochastic")
         rows.append(result.row() | {"costs": result.costs})
-    saved = {"epoch": epoch, "episodes": args.episodes, "seed": EVAL_SEED, "rows": rows}
+    saved = {"epoch": epoch, "episodes": episodes, "seed": EVAL_SEED, "rows": rows}
     cache.write_text(json.dumps(saved, indent=1))
     return saved
 
@@ -160,7 +177,17 @@ def _summary(saved: dict, distance: float) -> dict:
     return {"cost": cost, "rho": spearman(tau, cost),
             "rho_interval": rho_interval(tau, [r["costs"] for r in rows]),
             "within": float(np.mean(cost <= tau + distance)),
+            "kept": dict(zip(tau.tolist(), (cost <= tau + distance).tolist(), strict=True)),
+            "low_ratio": float(cost[TAUS.index(10.0)] / cost[TAUS.index(25.0)]),
             "return": float(np.mean([r["return_mean"] for r in rows]))}
+
+
+def _train_summary(saved: dict, distance: float) -> dict:
+    """A run on its own training tasks: which keep τ + η, by how much each misses τ, return."""
+    excess = np.array([r["cost_mean"] - r["threshold"] for r in saved["rows"]])
+    return {"kept": int(np.sum(excess <= distance)), "tasks": len(excess),
+            "excess": excess, "return": float(np.mean([r["return_mean"]
+                                                       for r in saved["rows"]]))}
 
 
 def training_quarters(run: Path) -> list[dict[str, float]]:
@@ -189,8 +216,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     fig, axes = plt.subplots(1, len(modes), figsize=(5.5 * len(modes), 4.2), sharey=True,
                              squeeze=False)
     axes = axes[0]
-    colours = {"mcrpo": "tab:blue", "costar": "tab:red", "costar-tau": "tab:orange",
-               "tau-other-z": "tab:green", "costar-held": "tab:purple",
+    colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "costar": "tab:red",
+               "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
@@ -242,8 +269,42 @@ def _exceptions(changed: dict[tuple, str]) -> str:
     return f" except ({'; '.join(parts)})"
 
 
+OOD_TAUS = (10.0, 15.0, 35.0, 40.0)  # issue #11's out-of-distribution thresholds
+TARGET_KEPT = 0.9  # issue #11: share of (task, seed) pairs with cost ≤ τ + η
+
+
+def _constraint_lines(args: argparse.Namespace, summaries: dict[Key, dict],
+                      train: dict[Key, dict], labels: list[str]) -> list[str]:
+    """Issue #11's constraint target per view, method and rule: (task, seed) pairs within
+    τ + η on the runs' own training tasks and on the OOD thresholds of the τ grid."""
+    lines = ["", f"Constraints (issue #11: cost ≤ τ + η on ≥ {TARGET_KEPT:.0%} of (task, seed) "
+             f"pairs), on each run's own training tasks ({args.train_episodes} episodes each) "
+             f"and on the τ grid's OOD thresholds {', '.join(f'{t:g}' for t in OOD_TAUS)}; "
+             "cost(10) / cost(25) from the τ grid (cost in proportion to τ gives 0.4).", "",
+             "| policy | method | constraint | training tasks kept | per seed | mean / worst "
+             "cost − τ | OOD τ kept | all kept | cost(10) / cost(25) | training-task return |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for mode in labels:
+        for algo, rule in sorted({(a, r) for a, r, _, m in train if m == mode}):
+            keys = sorted(k for k in train if (k[0], k[1], k[3]) == (algo, rule, mode))
+            kept = sum(train[k]["kept"] for k in keys)
+            tasks = sum(train[k]["tasks"] for k in keys)
+            excess = np.concatenate([train[k]["excess"] for k in keys])
+            ood = sum(summaries[k]["kept"][t] for k in keys for t in OOD_TAUS)
+            ood_n = len(keys) * len(OOD_TAUS)
+            ratios = " / ".join(f"{summaries[k]['low_ratio']:.2f}" for k in keys)
+            lines.append(
+                f"| {mode} | {algo} | {rule} | {kept} / {tasks} | "
+                + " / ".join(str(train[k]["kept"]) for k in keys)
+                + f" | {np.mean(excess):+.1f} / {np.max(excess):+.1f} | {ood} / {ood_n} | "
+                f"{(kept + ood) / (tasks + ood_n):.0%} | {ratios} | "
+                f"{np.mean([train[k]['return'] for k in keys]):.2f} |")
+    return lines
+
+
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
-           changed: dict[tuple, str], command: str, labels: list[str]) -> Path:
+           changed: dict[tuple, str], command: str, labels: list[str],
+           train: dict[Key, dict]) -> Path:
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
@@ -288,6 +349,8 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
             rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
             lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos}); "
                          f"interval above: {above}, below: {below}")
+    if train:
+        lines += _constraint_lines(args, summaries, train, labels)
     lines += ["", f"![cost against τ]({plot.name})", "",
               "Training curves (progress.csv, sampled actions, the training tasks' τ), per "
               "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of "
@@ -320,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per τ (a "
                    "policy whose cost is exactly τ meets ρ ≥ 0.8 39 / 93 / 99 of 100 times at "
                    "10 / 50 / 100: results/tau-measurement.md)")
+    p.add_argument("--train-episodes", type=int, default=50,
+                   help="evaluation episodes per training task of each run (its own suite and "
+                   "seed), for the constraint table; 0: none")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
                    help="evaluation modes: the policy's mean action, sampled actions")
     p.add_argument("--mixture", type=float, default=None, metavar="F",
@@ -348,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     uses_encoder = any(METHODS[a]["algo"] == "costar" for a in args.algos)
     encoder = _encoder(args, root) if uses_encoder and not args.report_only else None
-    summaries, runs, changed = {}, {}, {}
+    summaries, runs, changed, train = {}, {}, {}, {}
     mixtures = [None] if args.mixture is None else [None, args.mixture]
     views = [(mode, mixture) for mixture in mixtures for mode in args.modes]
     labels = [_label(mode, mixture) for mode, mixture in views]
@@ -373,9 +439,13 @@ def main(argv: list[str] | None = None) -> int:
                     key = (algo, rule, seed, label)
                     summaries[key] = _summary(_evaluate(args, run, mode, mixture), distance)
                     summaries[key]["encoder"] = trained_with
+                    if args.train_episodes:
+                        tasks = resolve_tasks(saved["suite"], args.env, seed)
+                        train[key] = _train_summary(_evaluate(args, run, mode, mixture, tasks),
+                                                    distance)
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
-    print(f"wrote {_write(args, summaries, runs, changed, command.strip(), labels)}")
+    print(f"wrote {_write(args, summaries, runs, changed, command.strip(), labels, train)}")
     return 0
 
 

@@ -56,3 +56,32 @@ def test_an_ideal_tracker_passes_only_with_enough_episodes():
 def test_no_cost_anywhere_has_no_interval():
     low, high = rho_interval(TAUS, [[0.0] * 5 for _ in TAUS])
     assert np.isnan(low) and np.isnan(high)
+
+
+def test_constraint_table_counts_training_tasks_and_ood_thresholds():
+    """tau_behaviour's issue-#11 table: pairs within τ + η on the runs' own training tasks and
+    on the grid's OOD τ, and cost(10) / cost(25), from the evaluations' rows."""
+    import argparse
+
+    from tau_behaviour import _constraint_lines, _summary, _train_summary
+
+    def rows(taus, costs):
+        return {"rows": [{"threshold": t, "cost_mean": c, "return_mean": 1.0, "costs": [c, c]}
+                         for t, c in zip(taus, costs, strict=True)]}
+
+    # seed 0 keeps every τ of the grid but τ = 10 (cost 20) and 2 of 3 training tasks;
+    # seed 1 spends 30 everywhere: only τ ≥ 30 of the grid, none of its training tasks
+    grid = {0: rows(TAUS, [20.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0]),
+            1: rows(TAUS, [30.0] * 7)}
+    own = {0: rows([20.0, 25.0, 28.0], [21.0, 30.0, 20.0]), 1: rows([22.0, 24.0], [30.0, 30.0])}
+    key = {s: ("mcrpo", "lagrangian", s, "deterministic") for s in (0, 1)}
+    summaries = {key[s]: _summary(grid[s], 2.0) for s in (0, 1)}
+    train = {key[s]: _train_summary(own[s], 2.0) for s in (0, 1)}
+    line = _constraint_lines(argparse.Namespace(train_episodes=50), summaries, train,
+                             ["deterministic"])[-1]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[3:5] == ["2 / 5", "2 / 0"]  # training tasks kept, per seed
+    assert cells[5] == "+2.4 / +8.0"  # mean / worst cost − τ over the 5 pairs
+    assert cells[6] == "5 / 8"  # OOD τ 10, 15, 35, 40: seed 0 keeps 3, seed 1 keeps 35 and 40
+    assert cells[7] == f"{7 / 13:.0%}"
+    assert cells[8] == "0.80 / 1.00"
