@@ -135,8 +135,10 @@ class LoopConfig:
     threshold_input: str = option("tau", "how τ enters the context of the baselines (and of "
                                          "COSTAR with --tau-input): tau, the task's threshold; "
                                          "budget, the episode's remaining budget τ minus its "
-                                         "cost so far, a state training episodes pass through "
-                                         "for any τ below theirs", THRESHOLD_INPUTS)
+                                         "cost so far (a variant: on PointGoal it made cost "
+                                         "flat in τ, "
+                                         "benchmarks/results/tau-behaviour-budget-PointGoal-4m"
+                                         ".md)", THRESHOLD_INPUTS)
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)

@@ -189,12 +189,15 @@ class BudgetContext(ThresholdContext):
     """Context = the episode's remaining budget τ − (cost so far), one number per env
     (``--threshold-input budget``).
 
-    τ itself is a constant the policy sees only inside the training τ range, and a network does
-    not extrapolate it: MCRPO trained on τ 20–30 spends 0.64–1.09 times as much at τ = 10 as
-    at 25 (benchmarks/results/tau-behaviour-mixture-PointGoal-4m.md). A τ = 10 episode starts
-    at a budget of 10, which a training episode reaches once it has spent 10–20 of its τ, so
-    a low τ is a state seen in training, not a new input (the state augmentation of Sauté RL,
-    Sootla et al. 2022, without its reward shaping)."""
+    τ itself is a constant the policy sees only inside the training τ range, and below it the
+    policy does not spend less: MCRPO trained on τ 20–30 spends 0.64–1.09 times as much at
+    τ = 10 as at 25 (benchmarks/results/tau-behaviour-mixture-PointGoal-4m.md). A τ = 10
+    episode starts at a budget of 10, which a training episode reaches once it has spent 10–20
+    of its τ, so a low τ is a state seen in training, not a new input (the state augmentation
+    of Sauté RL, Sootla et al. 2022, without its reward shaping). Measured, it does not work:
+    the policies barely respond to the budget and their cost is flat in τ, because the per-task
+    Lagrangian's trade-off r − λ·c does not depend on the budget left
+    (tau-behaviour-budget-PointGoal-4m.md). A variant, off by default."""
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
