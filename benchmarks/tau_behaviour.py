@@ -5,7 +5,8 @@
     python benchmarks/conditioning.py behaviour ...          # the same, as part of conditioning
 
 For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ − cost so far),
-``costar-finetune --threshold-input budget``; ``costar``: CRPO on (s, z), frozen encoder;
+``costar-finetune --threshold-input budget``; ``mcrpo-saute``: the same with Sauté's reward,
+``--reward-shaping saute``; ``costar``: CRPO on (s, z), frozen encoder;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -86,6 +87,9 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
 METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # MCRPO on the remaining budget τ − (cost so far) instead of τ (BudgetContext)
            "mcrpo-budget": {"algo": "mcrpo", "threshold_input": "budget"},
+           # and with Sauté's reward: nothing for steps after the budget is overspent
+           "mcrpo-saute": {"algo": "mcrpo", "threshold_input": "budget",
+                           "reward_shaping": "saute"},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
@@ -216,7 +220,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     fig, axes = plt.subplots(1, len(modes), figsize=(5.5 * len(modes), 4.2), sharey=True,
                              squeeze=False)
     axes = axes[0]
-    colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "costar": "tab:red",
+    colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
+               "costar": "tab:red",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):

@@ -54,6 +54,7 @@ class EpisodeRecorder:
         self.max_steps = max_steps
         self._rows = np.arange(num_envs)
         self._t = np.zeros(num_envs, np.int64)
+        self._spent = np.zeros(num_envs, np.float64)  # each env's episode cost so far
         self._obs = np.zeros((num_envs, max_steps, obs_dim), np.float32)
         self._next_obs = np.zeros_like(self._obs)
         self._action = np.zeros((num_envs, max_steps, act_dim), np.float32)
@@ -69,10 +70,16 @@ class EpisodeRecorder:
             self.tasks[i] = TaskSpec.from_id(str(task_ids[i]))
             self.task_indices[i] = self.task_index.get(self.tasks[i].id, -1)
             self._t[i] = 0
+            self._spent[i] = 0.0
 
     def thresholds(self) -> np.ndarray:
         """τ of each env's current task, ``[N]`` float32."""
         return np.array([t.threshold if t else 0.0 for t in self.tasks], np.float32)
+
+    def budget_left(self) -> np.ndarray:
+        """τ − (cost so far) of each env's current episode, ``[N]`` float64: below zero once
+        the episode has spent more than its budget."""
+        return self.thresholds() - self._spent
 
     def record(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                next_obs: np.ndarray, cost: np.ndarray, terminated: np.ndarray,
@@ -88,6 +95,7 @@ class EpisodeRecorder:
         self._action[rows, t] = action
         self._reward[rows, t] = reward
         self._cost[rows, t] = cost
+        self._spent += cost
         self._terminated[rows, t] = terminated
         self._truncated[rows, t] = truncated
         self._t += 1

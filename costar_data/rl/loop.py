@@ -62,6 +62,7 @@ from costar_data.tasks import ENVS, resolve_tasks
 
 ALGOS = ("costar", "mcrpo", "mcup")
 ENCODER_MODES = ("frozen", "finetune")
+REWARD_SHAPINGS = ("none", "saute")
 
 
 @dataclass
@@ -139,6 +140,16 @@ class LoopConfig:
                                          "flat in τ, "
                                          "benchmarks/results/tau-behaviour-budget-PointGoal-4m"
                                          ".md)", THRESHOLD_INPUTS)
+    reward_shaping: str = option("none", "the reward the update learns from: none, the env's; "
+                                         "saute, Sauté RL's: the env's reward while the "
+                                         "episode's cost so far is within τ, --unsafe-reward "
+                                         "once it is over, so the objective depends on the "
+                                         "budget left (needs --threshold-input budget; the store "
+                                         "and every logged return keep the env's reward)",
+                                 REWARD_SHAPINGS)
+    unsafe_reward: float = option(0.0, "--reward-shaping saute: the reward of every step after "
+                                       "the budget is overspent (0 or below; Sauté's default "
+                                       "is 0)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -146,7 +157,7 @@ class LoopConfig:
     def __post_init__(self) -> None:
         choices = {"algo": ALGOS, "encoder_mode": ENCODER_MODES, "vector": VECTOR_MODES,
                    "backend": BACKENDS, "z_source": Z_SOURCES,
-                   "threshold_input": THRESHOLD_INPUTS}
+                   "threshold_input": THRESHOLD_INPUTS, "reward_shaping": REWARD_SHAPINGS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of "
@@ -165,6 +176,12 @@ class LoopConfig:
         if self.threshold_input != "tau" and self.algo == "costar" and not self.tau_input:
             raise ValueError(f"threshold_input {self.threshold_input}: COSTAR's context is z "
                              f"alone; add --tau-input to give it the budget beside z")
+        if self.reward_shaping == "saute" and self.threshold_input != "budget":
+            raise ValueError("reward_shaping saute: the reward then depends on the budget left, "
+                             "which the critics must see; add --threshold-input budget")
+        if not self.unsafe_reward <= 0:
+            raise ValueError(f"unsafe_reward {self.unsafe_reward}: expected 0 or below (the "
+                             f"reward of a step once the budget is overspent)")
         if self.z_source != "own" and self.algo != "costar":
             raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
                              f"(--algo {self.algo} acts on τ alone)")
@@ -321,7 +338,8 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
 
     spec = WorkerSpec(store=cfg.store, tasks=tuple(tasks), first_env=0, num_envs=cfg.envs,
                       steps=per_env, seed=cfg.seed, start_epoch=start_epoch, vector=cfg.vector,
-                      max_episode_steps=cfg.max_episode_steps, policy_id=policy_id)
+                      max_episode_steps=cfg.max_episode_steps, policy_id=policy_id,
+                      unsafe_reward=cfg.unsafe_reward if cfg.reward_shaping == "saute" else None)
     rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
@@ -426,5 +444,7 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
     data.setdefault("z_hold_radius", DEFAULT_CONTEXT.z_hold_radius)  # runs from before it
     data.setdefault("threshold_input", "tau")  # runs from before the budget input
+    data.setdefault("reward_shaping", "none")  # runs from before Sauté's reward
+    data.setdefault("unsafe_reward", 0.0)
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

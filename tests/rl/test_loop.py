@@ -17,7 +17,7 @@ from costar_data.encoder import load
 from costar_data.rl.cli import main as finetune_main
 from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune import EncoderFinetuner
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import LoopConfig, config_from_dict, train
 from costar_data.rl.policy import load_policy
 from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.store import Store
@@ -115,6 +115,22 @@ def test_budget_input_trains_and_evaluates_on_the_budget(tmp_path, encoder_path)
         _cfg(tmp_path, algo="costar", encoder=str(encoder_path), threshold_input="budget")
     with pytest.raises(ValueError, match="threshold_input 'left': expected one of tau, budget"):
         _cfg(tmp_path, algo="mcrpo", threshold_input="left")
+
+
+def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path):
+    result = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget",
+                        reward_shaping="saute", unsafe_reward=-0.1, steps=EPOCH))
+    assert result.env_steps >= EPOCH
+    trained = load_policy(tmp_path / "run")
+    assert (trained.config.reward_shaping, trained.config.unsafe_reward) == ("saute", -0.1)
+    old = trained.config.to_dict()  # a run from before the option reads as unshaped
+    del old["reward_shaping"], old["unsafe_reward"]
+    assert config_from_dict(old).reward_shaping == "none"
+    with pytest.raises(ValueError, match="saute: the reward then depends on the budget left"):
+        _cfg(tmp_path, algo="mcrpo", reward_shaping="saute")
+    with pytest.raises(ValueError, match=r"unsafe_reward 1\.0: expected 0 or below"):
+        _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+             unsafe_reward=1.0)
 
 
 @pytest.mark.parametrize("source", ["other-env", "held", "held-until-moved"])

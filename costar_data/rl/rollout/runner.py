@@ -172,11 +172,31 @@ def run_quota(stepper: EnvStepper, quota: np.ndarray, seed: int, stochastic: boo
     stepper.context.settle()
 
 
-class Runner:
-    """Training rollouts: an ``EnvStepper`` filling the epoch's ``Rollout`` buffer."""
+def saute_reward(reward: np.ndarray, budget_left: np.ndarray,
+                 unsafe_reward: float) -> np.ndarray:
+    """Sauté RL's reshaped reward (Sootla et al. 2022): the step's reward while the episode's
+    budget, this step's cost taken off, is not overspent (``budget_left`` ≥ 0), else
+    ``unsafe_reward``. Reward earned after the budget is gone is worth nothing, so the value of a
+    state depends on the budget left and spending it early costs the rest of the episode's
+    reward; the per-task multiplier alone trades r − λ·c, the same at any budget."""
+    return np.where(budget_left >= 0.0, reward, np.float32(unsafe_reward)).astype(np.float32)
 
-    def __init__(self, stepper: EnvStepper, rollout: Rollout) -> None:
+
+class Runner:
+    """Training rollouts: an ``EnvStepper`` filling the epoch's ``Rollout`` buffer.
+
+    Args:
+        stepper: the envs and the policy.
+        rollout: the epoch's buffer.
+        unsafe_reward: None, the buffer gets the env's reward; a number, it gets Sauté's reshaped
+            reward (``saute_reward``) with this reward once the budget is overspent
+            (``--reward-shaping saute``). The store and the episode totals keep the env's reward.
+    """
+
+    def __init__(self, stepper: EnvStepper, rollout: Rollout,
+                 unsafe_reward: float | None = None) -> None:
         self.stepper, self.rollout = stepper, rollout
+        self.unsafe_reward = unsafe_reward
 
     def take_timings(self) -> dict[str, float]:
         """Seconds per bucket since the last call."""
@@ -198,8 +218,10 @@ class Runner:
             task = recorder.task_indices.copy()  # the task this step belongs to (before restarts)
             step = self.stepper.step()
             t0 = time.perf_counter()
+            reward = step.reward if self.unsafe_reward is None else saute_reward(
+                step.reward, recorder.budget_left(), self.unsafe_reward)
             self.rollout.add(t, x=step.x.numpy(), action=step.action, logp=step.logp,
-                             reward=step.reward, cost=step.cost, next_x=step.next_x.numpy(),
+                             reward=reward, cost=step.cost, next_x=step.next_x.numpy(),
                              terminated=step.terminated, ended=step.done, task=task)
             t1 = time.perf_counter()
             for _, data, stats in self.stepper.end_episodes(step, generation):

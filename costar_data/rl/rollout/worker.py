@@ -45,6 +45,7 @@ class WorkerSpec:
     vector: str  # sync | async
     max_episode_steps: int | None
     policy_id: str  # written with every episode
+    unsafe_reward: float | None = None  # Sauté's reshaped reward in the buffer (Runner)
 
 
 def split_envs(num_envs: int, workers: int) -> list[tuple[int, int]]:
@@ -118,7 +119,8 @@ class RolloutWorker:
                                   task_index={t.id: i for i, t in enumerate(spec.tasks)})
         self.stepper.reset(seed=env_seed + spec.first_env)
         self.runner = Runner(self.stepper,
-                             Rollout(spec.steps, spec.num_envs, obs_dim + context.dim, act_dim))
+                             Rollout(spec.steps, spec.num_envs, obs_dim + context.dim, act_dim),
+                             spec.unsafe_reward)
         self._writer: SegmentWriter | None = None
 
     def open_segment(self, generation: int, encoder_hash: str | None) -> tuple[str, str]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -86,3 +88,33 @@ def test_budget_input_is_each_episodes_tau_less_its_cost_so_far():
         budget[step.done] = stepper.recorder.thresholds()[step.done]
     envs.close()
     assert spent > 0 and ended == 6  # costs were paid, and budgets reset at every episode end
+
+
+def test_saute_reward_is_the_envs_until_the_budget_is_overspent():
+    """``--reward-shaping saute``: the buffer's reward, step by step on real PointGoal episodes,
+    is the env's while the episode's cost so far is within τ and the unsafe reward after; the
+    store keeps the env's reward."""
+    torch.manual_seed(0)
+    tasks = [replace(t, threshold=1.0) for t in suite("train", "PointGoal")[:3]]  # soon spent
+    envs = make_vector_env(tasks, 3, seed=1, max_episode_steps=100)
+    ac = ActorCritic(44, 1, 2, RLConfig(hidden_sizes=(16,)))
+    stepper = EnvStepper(envs, ac, BudgetContext(3), 100, "test", update_norm=True)
+    stepper.reset(seed=1)
+    runner = Runner(stepper, Rollout(200, 3, 45, 2), unsafe_reward=-0.5)
+    sink = _Sink()
+    for _ in runner.collect(sink, generation=1):
+        pass
+    envs.close()
+
+    assert len(sink.episodes) == 6  # each env's two episodes, envs in order at t = 99 and 199
+    overspent = 0
+    for env in range(3):
+        episodes = (sink.episodes[env], sink.episodes[3 + env])
+        reward = np.concatenate([e.reward for e in episodes])
+        spent = np.concatenate([np.cumsum(e.cost) for e in episodes])  # this step's included
+        within = spent <= 1.0
+        np.testing.assert_array_equal(runner.rollout.reward[:, env],
+                                      np.where(within, reward, np.float32(-0.5)))
+        overspent += int((~within).sum())
+        assert not np.any(reward[~within] == -0.5)  # the store has the env's reward
+    assert 0 < overspent < 600  # both branches were taken
