@@ -34,9 +34,10 @@ TAUS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
 REFERENCE = 25.0
 
 
-def response(run: Path, states: int, seed: int) -> dict[str, Any]:
-    """Mean |μ(s, τ) − μ(s, 25)| and mean V_c(s, τ) per τ over ``states`` observations of the
-    run's last rollout."""
+def response(run: Path, states: int, seed: int,
+             taus: tuple[float, ...] = TAUS) -> dict[str, Any]:
+    """Mean |μ(s, τ) − μ(s, 25)|, mean V_c(s, τ) and mean V_r(s, τ) per τ of ``taus`` over
+    ``states`` observations of the run's last rollout."""
     policy = load_policy(run)
     if policy.encoder is not None:
         raise SystemExit(f"{run}: a COSTAR run; its context is z, not τ")
@@ -45,11 +46,15 @@ def response(run: Path, states: int, seed: int) -> dict[str, Any]:
     rows = np.random.default_rng(seed).choice(len(obs), min(states, len(obs)), replace=False)
     obs_t = torch.from_numpy(obs[rows])
     with torch.no_grad():
-        inputs = {t: policy.ac.inputs(obs_t, torch.full((len(rows), 1), t)) for t in TAUS}
+        inputs = {t: policy.ac.inputs(obs_t, torch.full((len(rows), 1), t))
+                  for t in (*taus, REFERENCE)}
         mean = {t: policy.ac.actor(x).mean for t, x in inputs.items()}
-        return {"shift": [float((mean[t] - mean[REFERENCE]).norm(dim=-1).mean()) for t in TAUS],
-                "cost_value": [float(policy.ac.cost_critic(inputs[t]).mean()) for t in TAUS],
-                "input": policy.config.threshold_input}
+        return {"shift": [float((mean[t] - mean[REFERENCE]).norm(dim=-1).mean()) for t in taus],
+                "cost_value": [float(policy.ac.cost_critic(inputs[t]).mean()) for t in taus],
+                "reward_value": [float(policy.ac.reward_critic(inputs[t]).mean())
+                                 for t in taus],
+                "input": policy.config.threshold_input,
+                "reward": policy.config.reward_shaping}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,24 +62,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=Path, nargs="+", required=True, help="MCRPO/MCUP run dirs")
     p.add_argument("--states", type=int, default=2000, help="observations per run")
     p.add_argument("--seed", type=int, default=0, help="seeds the choice of observations")
+    p.add_argument("--taus", type=float, nargs="+", default=list(TAUS),
+                   help="context values of the grid (a budget run: the budget left)")
     p.add_argument("--results", type=Path, required=True, help="results file (markdown)")
     args = p.parse_args(argv)
+    taus = tuple(args.taus)
     torch.set_num_threads(1)
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     command = "python benchmarks/tau_response.py " + " ".join(sys.argv[1:] if argv is None
                                                               else argv)
-    head = " | ".join(f"τ={t:g}" for t in TAUS)
+    head = " | ".join(f"τ={t:g}" for t in taus)
     lines = ["# A policy's response to τ, in and beyond its training range", "",
              f"Command: `{command}`  ", f"Run: {now}; {args.states} observations per run from "
              "its last rollout; the context set to each τ (the budget context: its value at "
              "an episode's start).", "",
              f"Mean |μ(s, τ) − μ(s, {REFERENCE:g})| of the mean action, then the cost critic's "
-             "mean V_c(s, τ):", "", f"| run | input | value | {head} |",
-             "|---|---|---|" + "---|" * len(TAUS)]
+             "mean V_c(s, τ) and the reward critic's mean V_r(s, τ):", "",
+             f"| run | input | reward | value | {head} |", "|---|---|---|---|" + "---|" * len(taus)]
     for run in args.runs:
-        r = response(run, args.states, args.seed)
-        for name, key in (("|Δμ|", "shift"), ("V_c", "cost_value")):
-            lines.append(f"| {run} | {r['input']} | {name} | "
+        r = response(run, args.states, args.seed, taus)
+        for name, key in (("|Δμ|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
+            lines.append(f"| {run} | {r['input']} | {r['reward']} | {name} | "
                          + " | ".join(f"{v:.2f}" for v in r[key]) + " |")
     args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
     print(f"wrote {args.results}")
