@@ -145,7 +145,11 @@ class LoopConfig:
                                          "episode's cost so far is within τ, --unsafe-reward "
                                          "once it is over, so the objective depends on the "
                                          "budget left (needs --threshold-input budget; the store "
-                                         "and every logged return keep the env's reward)",
+                                         "and every logged return keep the env's reward; a "
+                                         "variant: on PointGoal it did not make cost follow τ "
+                                         "below the training range, "
+                                         "benchmarks/results/tau-behaviour-saute-PointGoal-4m"
+                                         ".md)",
                                  REWARD_SHAPINGS)
     unsafe_reward: float = option(0.0, "--reward-shaping saute: the reward of every step after "
                                        "the budget is overspent (0 or below; Sauté's default "

@@ -194,10 +194,11 @@ class BudgetContext(ThresholdContext):
     τ = 10 as at 25 (benchmarks/results/tau-behaviour-mixture-PointGoal-4m.md). A τ = 10
     episode starts at a budget of 10, which a training episode reaches once it has spent 10–20
     of its τ, so a low τ is a state seen in training, not a new input (the state augmentation
-    of Sauté RL, Sootla et al. 2022, without its reward shaping). Measured, it does not work:
-    the policies barely respond to the budget and their cost is flat in τ, because the per-task
-    Lagrangian's trade-off r − λ·c does not depend on the budget left
-    (tau-behaviour-budget-PointGoal-4m.md). A variant, off by default."""
+    of Sauté RL, Sootla et al. 2022; ``--reward-shaping saute`` adds its reward shaping).
+    Measured, it does not work: the policies barely respond to the budget and their cost is
+    flat in τ, because the per-task Lagrangian's trade-off r − λ·c does not depend on the budget
+    left (tau-behaviour-budget-PointGoal-4m.md); with Sauté's reward the critic depends on it
+    but the actor barely does (tau-behaviour-saute-PointGoal-4m.md). A variant, off by default."""
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
