@@ -440,14 +440,14 @@ def main(argv: list[str] | None = None) -> int:
                                      f"is of --suite {args.suite}")
                 trained_with = saved.get("encoder")
                 changed[(algo, rule, seed)] = _changed_settings(saved["rl"], RULES[rule])
+                own_tasks = resolve_tasks(saved["suite"], args.env, seed)
                 for (mode, mixture), label in zip(views, labels, strict=True):
                     key = (algo, rule, seed, label)
                     summaries[key] = _summary(_evaluate(args, run, mode, mixture), distance)
                     summaries[key]["encoder"] = trained_with
                     if args.train_episodes:
-                        tasks = resolve_tasks(saved["suite"], args.env, seed)
-                        train[key] = _train_summary(_evaluate(args, run, mode, mixture, tasks),
-                                                    distance)
+                        train[key] = _train_summary(
+                            _evaluate(args, run, mode, mixture, own_tasks), distance)
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
     print(f"wrote {_write(args, summaries, runs, changed, command.strip(), labels, train)}")

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import costar_data.rl.loop as loop_module
+import costar_data.rl.rollout.runner as runner_module
 from costar_data.collect import Recipe, collect_all
 from costar_data.encoder import load
 from costar_data.rl.cli import main as finetune_main
@@ -117,10 +118,15 @@ def test_budget_input_trains_and_evaluates_on_the_budget(tmp_path, encoder_path)
         _cfg(tmp_path, algo="mcrpo", threshold_input="left")
 
 
-def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path):
+def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monkeypatch):
+    shaped = []  # the rollout reshapes every step's reward with the run's unsafe reward
+    reshape = runner_module.saute_reward
+    monkeypatch.setattr(runner_module, "saute_reward",
+                        lambda r, left, unsafe: shaped.append(unsafe) or reshape(r, left, unsafe))
     result = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget",
                         reward_shaping="saute", unsafe_reward=-0.1, steps=EPOCH))
     assert result.env_steps >= EPOCH
+    assert len(shaped) * 2 >= EPOCH and set(shaped) == {-0.1}  # _cfg runs 2 envs
     trained = load_policy(tmp_path / "run")
     assert (trained.config.reward_shaping, trained.config.unsafe_reward) == ("saute", -0.1)
     old = trained.config.to_dict()  # a run from before the option reads as unshaped
