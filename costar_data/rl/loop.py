@@ -248,9 +248,11 @@ class RunResult:
 # rollout workers' buckets, then the learner's wall time in each phase.
 TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 
-# Settings a resumed run must share with the run that wrote the checkpoint.
+# Settings a resumed run must share with the run that wrote the checkpoint: where it reads and
+# writes, and what the policy's inputs and reward mean (a budget read as τ would train silently).
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
-                "max_episode_steps")
+                "max_episode_steps", "tau_input", "z_source", "threshold_input",
+                "reward_shaping", "unsafe_reward")
 
 
 def _same_setting(key: str, saved: Any, now: Any) -> bool:
@@ -263,10 +265,12 @@ def _same_setting(key: str, saved: Any, now: Any) -> bool:
 
 
 def _check_resumable(saved: dict[str, Any], cfg: LoopConfig, path: Path) -> None:
+    saved_cfg = config_from_dict(saved)  # a run from before a setting reads as its old default
     for key in _RESUME_KEYS:
-        if not _same_setting(key, saved.get(key), getattr(cfg, key)):
-            raise RunCheckpointError(f"{path}: saved {key}={saved.get(key)!r}, this run has "
-                                     f"{getattr(cfg, key)!r}; resume with the same settings")
+        was, now = getattr(saved_cfg, key), getattr(cfg, key)
+        if not _same_setting(key, was, now):
+            raise RunCheckpointError(f"{path}: saved {key}={was!r}, this run has {now!r}; "
+                                     f"resume with the same settings")
 
 
 def train(cfg: LoopConfig) -> RunResult:

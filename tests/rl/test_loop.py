@@ -188,6 +188,10 @@ def test_refuses_to_overwrite_or_resume_mismatched(tmp_path):
     with pytest.raises(RunCheckpointError, match="store"):
         train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
                    store=str(tmp_path / "other-store")))
+    # the same shapes, another meaning: a budget input on a run trained on τ
+    with pytest.raises(RunCheckpointError, match="threshold_input='tau'"):
+        train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+                   threshold_input="budget"))
 
 
 def test_resume_accepts_the_same_store_spelled_another_way(tmp_path, monkeypatch):
