@@ -149,11 +149,13 @@ class LoopConfig:
                                          "variant: on PointGoal it did not make cost follow τ "
                                          "below the training range, "
                                          "benchmarks/results/tau-behaviour-saute-PointGoal-4m"
-                                         ".md)",
+                                         ".md, -saute-neg-PointGoal-4m.md)",
                                  REWARD_SHAPINGS)
     unsafe_reward: float = option(0.0, "--reward-shaping saute: the reward of every step after "
                                        "the budget is overspent (0 or below; Sauté's default "
-                                       "is 0)")
+                                       "is 0; on PointGoal, sampling actions, -0.05 kept τ + η "
+                                       "on 23 of 24 training (task, seed) pairs where 0 kept "
+                                       "16, at a return of 9.4 against 13)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
