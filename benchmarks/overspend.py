@@ -39,6 +39,9 @@ def overspending(episodes: list[np.ndarray], tau: float,
     before, after, control = np.zeros(2), np.zeros(2), np.zeros(2)  # (cost, steps) each
     at: list[int] = []
     for c, ref in zip(episodes, reference, strict=True):
+        if len(c) != len(ref):  # an episode ended early: the order no longer pairs env seeds
+            raise ValueError(f"episodes of {len(c)} and {len(ref)} steps side by side: pairing "
+                             f"by store order needs episodes of the full length")
         over = np.flatnonzero(np.cumsum(c) > tau)
         cut = int(over[0]) + 1 if over.size else len(c)  # the step that overspends is "before"
         before += (c[:cut].sum(), cut)

@@ -31,3 +31,8 @@ def test_no_episode_overspends():
     m = overspending([np.zeros(4, np.float32)], 1.0, [np.ones(4, np.float32)])
     assert m["overspent"] == 0.0 and np.isnan(m["at"]) and np.isnan(m["after"])
     assert np.isnan(m["control"]) and m["before"] == 0.0
+
+
+def test_episodes_of_unequal_length_cannot_be_paired():
+    with pytest.raises(ValueError, match="full length"):
+        overspending([np.zeros(4, np.float32)], 1.0, [np.zeros(3, np.float32)])

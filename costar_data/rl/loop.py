@@ -149,7 +149,7 @@ class LoopConfig:
                                          "variant: on PointGoal it did not make cost follow τ "
                                          "below the training range, "
                                          "benchmarks/results/tau-behaviour-saute-PointGoal-4m"
-                                         ".md, -saute-neg-PointGoal-4m.md)",
+                                         ".md and tau-behaviour-saute-neg-PointGoal-4m.md)",
                                  REWARD_SHAPINGS)
     unsafe_reward: float = option(0.0, "--reward-shaping saute: the reward of every step after "
                                        "the budget is overspent (0 or below; Sauté's default "
