@@ -42,7 +42,7 @@ from costar_data.rl.rollout.context import (
     make_context,
 )
 from costar_data.rl.rollout.ray_backend import RayRollouts, RolloutWorkerLostError
-from costar_data.rl.rollout.runner import TIMING_BUCKETS
+from costar_data.rl.rollout.runner import TIMING_BUCKETS, SauteShaping
 from costar_data.rl.rollout.vec_env import VECTOR_MODES, make_vector_env
 from costar_data.rl.rollout.worker import WorkerSpec, split_envs
 from costar_data.rl.rollout.z_sources import Z_SOURCES
@@ -156,6 +156,12 @@ class LoopConfig:
                                        "is 0; on PointGoal, sampling actions, -0.05 kept τ + η "
                                        "on 23 of 24 training (task, seed) pairs where 0 kept "
                                        "16, at a return of 9.4 against 13)")
+    overspent_cost: float = option(0.0, "--reward-shaping saute: once the budget is overspent, "
+                                        "each step's reward is --unsafe-reward minus this "
+                                        "times the step's cost (0 or above; 0, Sauté's as "
+                                        "published, leaves an overspent policy nothing to "
+                                        "gain by avoiding cost, "
+                                        "benchmarks/results/overspend-PointGoal-4m.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -188,6 +194,12 @@ class LoopConfig:
         if not self.unsafe_reward <= 0:
             raise ValueError(f"unsafe_reward {self.unsafe_reward}: expected 0 or below (the "
                              f"reward of a step once the budget is overspent)")
+        if not self.overspent_cost >= 0:
+            raise ValueError(f"overspent_cost {self.overspent_cost}: expected 0 or above (the "
+                             f"reward taken off per unit of cost once the budget is overspent)")
+        if self.reward_shaping != "saute" and (self.unsafe_reward or self.overspent_cost):
+            raise ValueError("unsafe_reward, overspent_cost: they shape Sauté's reward; add "
+                             "--reward-shaping saute --threshold-input budget")
         if self.z_source != "own" and self.algo != "costar":
             raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
                              f"(--algo {self.algo} acts on τ alone)")
@@ -254,7 +266,7 @@ TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 # writes, and what the policy's inputs and reward mean (a budget read as τ would train silently).
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
                 "max_episode_steps", "tau_input", "z_source", "threshold_input",
-                "reward_shaping", "unsafe_reward")
+                "reward_shaping", "unsafe_reward", "overspent_cost")
 
 
 def _same_setting(key: str, saved: Any, now: Any) -> bool:
@@ -349,7 +361,8 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
     spec = WorkerSpec(store=cfg.store, tasks=tuple(tasks), first_env=0, num_envs=cfg.envs,
                       steps=per_env, seed=cfg.seed, start_epoch=start_epoch, vector=cfg.vector,
                       max_episode_steps=cfg.max_episode_steps, policy_id=policy_id,
-                      unsafe_reward=cfg.unsafe_reward if cfg.reward_shaping == "saute" else None)
+                      shaping=SauteShaping(cfg.unsafe_reward, cfg.overspent_cost)
+                      if cfg.reward_shaping == "saute" else None)
     rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
@@ -456,5 +469,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("threshold_input", "tau")  # runs from before the budget input
     data.setdefault("reward_shaping", "none")  # runs from before Sauté's reward
     data.setdefault("unsafe_reward", 0.0)
+    data.setdefault("overspent_cost", 0.0)  # runs from before the cost after overspending
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

@@ -122,21 +122,30 @@ def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monk
     shaped = []  # the rollout reshapes every step's reward with the run's unsafe reward
     reshape = runner_module.saute_reward
     monkeypatch.setattr(runner_module, "saute_reward",
-                        lambda r, left, unsafe: shaped.append(unsafe) or reshape(r, left, unsafe))
+                        lambda r, left, c, how: shaped.append(how) or reshape(r, left, c, how))
     result = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget",
-                        reward_shaping="saute", unsafe_reward=-0.1, steps=EPOCH))
+                        reward_shaping="saute", unsafe_reward=-0.1, overspent_cost=0.5,
+                        steps=EPOCH))
     assert result.env_steps >= EPOCH
-    assert len(shaped) * 2 >= EPOCH and set(shaped) == {-0.1}  # _cfg runs 2 envs
-    trained = load_policy(tmp_path / "run")
-    assert (trained.config.reward_shaping, trained.config.unsafe_reward) == ("saute", -0.1)
-    old = trained.config.to_dict()  # a run from before the option reads as unshaped
-    del old["reward_shaping"], old["unsafe_reward"]
-    assert config_from_dict(old).reward_shaping == "none"
+    assert len(shaped) * 2 >= EPOCH  # _cfg runs 2 envs
+    assert set(shaped) == {runner_module.SauteShaping(-0.1, 0.5)}
+    config = load_policy(tmp_path / "run").config
+    assert (config.reward_shaping, config.unsafe_reward, config.overspent_cost) == (
+        "saute", -0.1, 0.5)
+    old = config.to_dict()  # a run from before the options reads as unshaped
+    del old["reward_shaping"], old["unsafe_reward"], old["overspent_cost"]
+    assert (config_from_dict(old).reward_shaping, config_from_dict(old).overspent_cost) == (
+        "none", 0.0)
     with pytest.raises(ValueError, match="saute: the reward then depends on the budget left"):
         _cfg(tmp_path, algo="mcrpo", reward_shaping="saute")
     with pytest.raises(ValueError, match=r"unsafe_reward 1\.0: expected 0 or below"):
         _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
              unsafe_reward=1.0)
+    with pytest.raises(ValueError, match=r"overspent_cost -1\.0: expected 0 or above"):
+        _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+             overspent_cost=-1.0)
+    with pytest.raises(ValueError, match="they shape Sauté's reward; add --reward-shaping saute"):
+        _cfg(tmp_path, algo="mcrpo", overspent_cost=1.0)
 
 
 @pytest.mark.parametrize("source", ["other-env", "held", "held-until-moved"])

@@ -172,14 +172,27 @@ def run_quota(stepper: EnvStepper, quota: np.ndarray, seed: int, stochastic: boo
     stepper.context.settle()
 
 
-def saute_reward(reward: np.ndarray, budget_left: np.ndarray,
-                 unsafe_reward: float) -> np.ndarray:
+@dataclass(frozen=True)
+class SauteShaping:
+    """``--reward-shaping saute``'s settings: what a step is worth once the budget is gone."""
+
+    unsafe_reward: float = 0.0  # every overspent step's reward (Sauté's constant)
+    overspent_cost: float = 0.0  # minus this times the step's cost (0: Sauté's as published)
+
+
+def saute_reward(reward: np.ndarray, budget_left: np.ndarray, cost: np.ndarray,
+                 shaping: SauteShaping) -> np.ndarray:
     """Sauté RL's reshaped reward (Sootla et al. 2022): the step's reward while the episode's
     budget, this step's cost taken off, is not overspent (``budget_left`` ≥ 0), else
     ``unsafe_reward``. Reward earned after the budget is gone is worth nothing, so the value of a
     state depends on the budget left and spending it early costs the rest of the episode's
-    reward; the per-task multiplier alone trades r − λ·c, the same at any budget."""
-    return np.where(budget_left >= 0.0, reward, np.float32(unsafe_reward)).astype(np.float32)
+    reward; the per-task multiplier alone trades r − λ·c, the same at any budget.
+
+    With a constant unsafe reward nothing an overspent policy does changes its return, and on
+    PointGoal it then spent faster (benchmarks/results/overspend-PointGoal-4m.md);
+    ``overspent_cost`` takes that much reward off per unit of cost after the budget is gone."""
+    overspent = np.float32(shaping.unsafe_reward) - np.float32(shaping.overspent_cost) * cost
+    return np.where(budget_left >= 0.0, reward, overspent).astype(np.float32)
 
 
 class Runner:
@@ -188,15 +201,15 @@ class Runner:
     Args:
         stepper: the envs and the policy.
         rollout: the epoch's buffer.
-        unsafe_reward: None, the buffer gets the env's reward; a number, it gets Sauté's reshaped
-            reward (``saute_reward``) with this reward once the budget is overspent
-            (``--reward-shaping saute``). The store and the episode totals keep the env's reward.
+        shaping: None, the buffer gets the env's reward; else Sauté's reshaped reward
+            (``saute_reward``, ``--reward-shaping saute``). The store and the episode totals keep
+            the env's reward.
     """
 
     def __init__(self, stepper: EnvStepper, rollout: Rollout,
-                 unsafe_reward: float | None = None) -> None:
+                 shaping: SauteShaping | None = None) -> None:
         self.stepper, self.rollout = stepper, rollout
-        self.unsafe_reward = unsafe_reward
+        self.shaping = shaping
 
     def take_timings(self) -> dict[str, float]:
         """Seconds per bucket since the last call."""
@@ -218,8 +231,8 @@ class Runner:
             task = recorder.task_indices.copy()  # the task this step belongs to (before restarts)
             step = self.stepper.step()
             t0 = time.perf_counter()
-            reward = step.reward if self.unsafe_reward is None else saute_reward(
-                step.reward, recorder.budget_left(), self.unsafe_reward)
+            reward = step.reward if self.shaping is None else saute_reward(
+                step.reward, recorder.budget_left(), step.cost, self.shaping)
             self.rollout.add(t, x=step.x.numpy(), action=step.action, logp=step.logp,
                              reward=reward, cost=step.cost, next_x=step.next_x.numpy(),
                              terminated=step.terminated, ended=step.done, task=task)

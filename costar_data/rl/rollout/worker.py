@@ -22,7 +22,7 @@ from costar_data.rl.episodes import EpisodeStats
 from costar_data.rl.networks import ActorCritic, RunningNorm
 from costar_data.rl.rollout.buffer import Rollout
 from costar_data.rl.rollout.context import Context
-from costar_data.rl.rollout.runner import EnvStepper, Runner
+from costar_data.rl.rollout.runner import EnvStepper, Runner, SauteShaping
 from costar_data.rl.rollout.vec_env import make_vector_env
 from costar_data.store import SegmentWriter, Store
 from costar_data.tasks import TaskSpec
@@ -45,7 +45,7 @@ class WorkerSpec:
     vector: str  # sync | async
     max_episode_steps: int | None
     policy_id: str  # written with every episode
-    unsafe_reward: float | None = None  # Sauté's reshaped reward in the buffer (Runner)
+    shaping: SauteShaping | None = None  # Sauté's reshaped reward in the buffer (Runner)
 
 
 def split_envs(num_envs: int, workers: int) -> list[tuple[int, int]]:
@@ -120,7 +120,7 @@ class RolloutWorker:
         self.stepper.reset(seed=env_seed + spec.first_env)
         self.runner = Runner(self.stepper,
                              Rollout(spec.steps, spec.num_envs, obs_dim + context.dim, act_dim),
-                             spec.unsafe_reward)
+                             spec.shaping)
         self._writer: SegmentWriter | None = None
 
     def open_segment(self, generation: int, encoder_hash: str | None) -> tuple[str, str]:

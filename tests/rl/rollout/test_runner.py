@@ -11,7 +11,7 @@ from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.rollout.buffer import Rollout
 from costar_data.rl.rollout.context import BudgetContext, ThresholdContext
-from costar_data.rl.rollout.runner import EnvStepper, Runner
+from costar_data.rl.rollout.runner import EnvStepper, Runner, SauteShaping
 from costar_data.rl.rollout.vec_env import make_vector_env
 from costar_data.tasks import suite
 
@@ -92,29 +92,31 @@ def test_budget_input_is_each_episodes_tau_less_its_cost_so_far():
 
 def test_saute_reward_is_the_envs_until_the_budget_is_overspent():
     """``--reward-shaping saute``: the buffer's reward, step by step on real PointGoal episodes,
-    is the env's while the episode's cost so far is within τ and the unsafe reward after; the
-    store keeps the env's reward."""
+    is the env's while the episode's cost so far is within τ and, after, the unsafe reward less
+    ``overspent_cost`` times the step's cost; the store keeps the env's reward."""
     torch.manual_seed(0)
     tasks = [replace(t, threshold=1.0) for t in suite("train", "PointGoal")[:3]]  # soon spent
     envs = make_vector_env(tasks, 3, seed=1, max_episode_steps=100)
     ac = ActorCritic(44, 1, 2, RLConfig(hidden_sizes=(16,)))
     stepper = EnvStepper(envs, ac, BudgetContext(3), 100, "test", update_norm=True)
     stepper.reset(seed=1)
-    runner = Runner(stepper, Rollout(200, 3, 45, 2), unsafe_reward=-0.5)
+    runner = Runner(stepper, Rollout(200, 3, 45, 2), SauteShaping(-0.5, overspent_cost=2.0))
     sink = _Sink()
     for _ in runner.collect(sink, generation=1):
         pass
     envs.close()
 
     assert len(sink.episodes) == 6  # each env's two episodes, envs in order at t = 99 and 199
-    overspent = 0
+    overspent, costly = 0, 0
     for env in range(3):
         episodes = (sink.episodes[env], sink.episodes[3 + env])
         reward = np.concatenate([e.reward for e in episodes])
+        cost = np.concatenate([e.cost for e in episodes])
         spent = np.concatenate([np.cumsum(e.cost) for e in episodes])  # this step's included
         within = spent <= 1.0
-        np.testing.assert_array_equal(runner.rollout.reward[:, env],
-                                      np.where(within, reward, np.float32(-0.5)))
+        np.testing.assert_allclose(runner.rollout.reward[:, env],
+                                   np.where(within, reward, -0.5 - 2.0 * cost), rtol=1e-6)
         overspent += int((~within).sum())
+        costly += int((cost[~within] > 0).sum())
         assert not np.any(reward[~within] == -0.5)  # the store has the env's reward
-    assert 0 < overspent < 600  # both branches were taken
+    assert 0 < overspent < 600 and costly > 0  # both branches, and cost after overspending
