@@ -8,8 +8,8 @@ For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ �
 ``costar-finetune --threshold-input budget``; ``mcrpo-saute``: the same with Sauté's reward,
 ``--reward-shaping saute``; ``mcrpo-saute-neg``: the same with ``--unsafe-reward -0.05``,
 for every overspent step, about 4× the mean reward per step of a trained PointGoal policy (a
-return of about 13 in 1,000 steps); ``mcrpo-saute-cost``: the same and
-``--overspent-cost 1``, a unit of reward off per unit of cost once overspent; ``costar``: CRPO
+return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
+``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent; ``costar``: CRPO
 on (s, z), frozen encoder;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
@@ -97,10 +97,11 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and a penalty for each overspent step, so overspending costs more than lost reward
            "mcrpo-saute-neg": {"algo": "mcrpo", "threshold_input": "budget",
                                "reward_shaping": "saute", "unsafe_reward": -0.05},
-           # and one unit of reward off per unit of cost after it, so avoiding cost still pays
-           "mcrpo-saute-cost": {"algo": "mcrpo", "threshold_input": "budget",
-                                "reward_shaping": "saute", "unsafe_reward": -0.05,
-                                "overspent_cost": 1.0},
+           # and 0.1 reward off per unit of cost after it, so avoiding cost still pays (1
+           # stopped learning: benchmarks/results/curves-saute-cost-PointGoal.md)
+           "mcrpo-saute-cost0.1": {"algo": "mcrpo", "threshold_input": "budget",
+                                   "reward_shaping": "saute", "unsafe_reward": -0.05,
+                                   "overspent_cost": 0.1},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
@@ -205,12 +206,13 @@ def _train_summary(saved: dict, distance: float) -> dict:
                                                        for r in saved["rows"]]))}
 
 
-def training_quarters(run: Path) -> list[dict[str, float]]:
-    """The run's training curve (progress.csv) in 4 equal parts of its epochs: per part the mean
-    return, cost, τ, tasks over τ + η and Lagrange multiplier (NaN under a switching rule), so a
-    result shows whether the constraint held all along or only where the run stopped."""
+def training_quarters(run: Path, epochs: int | None = None) -> list[dict[str, float]]:
+    """The run's training curve (progress.csv; its first ``epochs`` rows if given) in 4 equal
+    parts of its epochs: per part the mean return, cost, τ, tasks over τ + η and Lagrange
+    multiplier (NaN under a switching rule), so a result shows whether the constraint held all
+    along or only where the run stopped."""
     with open(run / "progress.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(f))[:epochs]
     columns = {"return": "charts/ep_return", "cost": "charts/ep_cost", "tau": "charts/threshold",
                "violating": "charts/violating_tasks", "lambda": "charts/lagrange_multiplier"}
     parts = np.array_split(np.arange(len(rows)), 4)
@@ -232,7 +234,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                              squeeze=False)
     axes = axes[0]
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
-               "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost": "black", "costar": "tab:red",
+               "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):
