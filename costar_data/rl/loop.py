@@ -161,7 +161,10 @@ class LoopConfig:
                                         "times the step's cost (0 or above; 0, Sauté's as "
                                         "published, leaves an overspent policy nothing to "
                                         "gain by avoiding cost, "
-                                        "benchmarks/results/overspend-PointGoal-4m.md)")
+                                        "benchmarks/results/overspend-PointGoal-4m.md; on "
+                                        "PointGoal 1 kept every training task within τ + η "
+                                        "and the return at the random policy's, "
+                                        "curves-saute-cost-PointGoal.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
