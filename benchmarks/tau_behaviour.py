@@ -54,7 +54,6 @@ defaults.
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import json
 import os
@@ -64,7 +63,7 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-from _runs import finished, hand_written, pretrained_encoder, rho_interval, spearman
+from _runs import finished, hand_written, pretrained_encoder, progress, rho_interval, spearman
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.evaluate import evaluate_mixture, evaluate_task
@@ -206,18 +205,23 @@ def _train_summary(saved: dict, distance: float) -> dict:
                                                        for r in saved["rows"]]))}
 
 
-def training_quarters(run: Path, epochs: int | None = None) -> list[dict[str, float]]:
-    """The run's training curve (progress.csv; its first ``epochs`` rows if given) in 4 equal
-    parts of its epochs: per part the mean return, cost, τ, tasks over τ + η and Lagrange
-    multiplier (NaN under a switching rule), so a result shows whether the constraint held all
-    along or only where the run stopped."""
-    with open(run / "progress.csv", newline="") as f:
-        rows = list(csv.DictReader(f))[:epochs]
+def quarters(log: dict[str, np.ndarray], epochs: int | None = None) -> list[dict[str, float]]:
+    """A training curve (``_runs.progress``; its first ``epochs`` rows if given) in 4 equal
+    parts of its epochs: per part the mean return, cost, τ, tasks over τ + η, share of episodes
+    over τ and Lagrange multiplier (NaN under a switching rule or where the log lacks it), so a
+    result shows whether the constraint held all along or only where the run stopped."""
+    n = len(log["epoch"][:epochs])
     columns = {"return": "charts/ep_return", "cost": "charts/ep_cost", "tau": "charts/threshold",
-               "violating": "charts/violating_tasks", "lambda": "charts/lagrange_multiplier"}
-    parts = np.array_split(np.arange(len(rows)), 4)
-    return [{name: float(np.mean([float(rows[i].get(col) or "nan") for i in part]))
-             for name, col in columns.items()} for part in parts if len(part)]
+               "violating": "charts/violating_tasks", "violation": "charts/violation_rate",
+               "lambda": "charts/lagrange_multiplier"}
+    missing = np.full(n, np.nan)
+    return [{name: float(np.mean(log.get(col, missing)[:n][part])) for name, col in columns.items()}
+            for part in np.array_split(np.arange(n), 4) if len(part)]
+
+
+def training_quarters(run: Path) -> list[dict[str, float]]:
+    """``quarters`` of the run's progress.csv."""
+    return quarters(progress(run))
 
 
 LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pid-lagrangian": (0, (5, 1)),

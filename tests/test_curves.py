@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import curves
 
 COLUMNS = ("epoch", "env_steps", "charts/ep_return", "charts/ep_cost", "charts/threshold",
-           "charts/violating_tasks", "charts/lagrange_multiplier")
+           "charts/violating_tasks", "charts/violation_rate", "charts/lagrange_multiplier")
 
 
 def _run(path: Path, returns: list[float]) -> Path:
@@ -21,7 +21,7 @@ def _run(path: Path, returns: list[float]) -> Path:
         out = csv.writer(f)
         out.writerow(COLUMNS)
         for i, r in enumerate(returns):
-            out.writerow([i + 1, 1000 * (i + 1), r, 2 * r, 25.0, 1.0, ""])
+            out.writerow([i + 1, 1000 * (i + 1), r, 2 * r, 25.0, 1.0, 0.25, ""])
     return path
 
 
@@ -33,8 +33,9 @@ def test_quarters_stop_at_the_epochs_asked_for(tmp_path):
                         "--results", str(results)]) == 0
     text = results.read_text()
     assert "the first 8 epochs of each run (8,000 env steps)" in text
-    assert f"| {long} | 1.00 / 2.0 / 25.0 / 1.0 | 2.00 / 4.0 / 25.0 / 1.0 | 3.00 / 6.0 / 25.0 " \
-           f"/ 1.0 | 4.00 / 8.0 / 25.0 / 1.0 |" in text  # the 100s after epoch 8 left out
+    # the 100s after epoch 8 are left out
+    assert f"| {long} | 1.00 / 2.0 / 25.0 / 1.0 / 0.25 | 2.00 / 4.0 / 25.0 / 1.0 / 0.25 | " \
+           f"3.00 / 6.0 / 25.0 / 1.0 / 0.25 | 4.00 / 8.0 / 25.0 / 1.0 / 0.25 |" in text
     assert results.with_suffix(".png").stat().st_size > 0
 
 
