@@ -10,7 +10,8 @@ For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ �
 for every overspent step, about 4× the mean reward per step of a trained PointGoal policy (a
 return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
 ``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent; ``costar``: CRPO
-on (s, z), frozen encoder;
+on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
+reward of ``mcrpo-saute-cost0.1``;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -102,6 +103,10 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
                                    "reward_shaping": "saute", "unsafe_reward": -0.05,
                                    "overspent_cost": 0.1},
            "costar-tau": {"algo": "costar", "tau_input": True},
+           # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
+           "costar-saute-cost0.1": {"algo": "costar", "tau_input": True,
+                                    "threshold_input": "budget", "reward_shaping": "saute",
+                                    "unsafe_reward": -0.05, "overspent_cost": 0.1},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
@@ -239,6 +244,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     axes = axes[0]
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
+               "costar-saute-cost0.1": "darkred",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):
