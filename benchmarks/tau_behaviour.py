@@ -9,7 +9,8 @@ For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ �
 ``--reward-shaping saute``; ``mcrpo-saute-neg``: the same with ``--unsafe-reward -0.05``,
 for every overspent step, about 4× the mean reward per step of a trained PointGoal policy (a
 return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
-``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent; ``costar``: CRPO
+``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent (0.3 in
+``mcrpo-saute-cost0.3``); ``costar``: CRPO
 on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
 reward of ``mcrpo-saute-cost0.1``;
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
@@ -102,6 +103,10 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            "mcrpo-saute-cost0.1": {"algo": "mcrpo", "threshold_input": "budget",
                                    "reward_shaping": "saute", "unsafe_reward": -0.05,
                                    "overspent_cost": 0.1},
+           # and 0.3: 0.1 held only until the return rose (results/…-saute-cost-PointGoal-4m.md)
+           "mcrpo-saute-cost0.3": {"algo": "mcrpo", "threshold_input": "budget",
+                                   "reward_shaping": "saute", "unsafe_reward": -0.05,
+                                   "overspent_cost": 0.3},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
            "costar-saute-cost0.1": {"algo": "costar", "tau_input": True,
@@ -244,6 +249,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     axes = axes[0]
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
+               "mcrpo-saute-cost0.3": "dimgray",
                "costar-saute-cost0.1": "darkred",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
