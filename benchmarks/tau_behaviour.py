@@ -89,6 +89,8 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
          "pid-lagrangian": RLConfig(crpo_step="pid-lagrangian"),
          "pooled": RLConfig(constraint="pooled")}
 # name → the LoopConfig settings that make the method
+# Sauté's reward on the budget input, with -0.05 for each overspent step
+SAUTE_NEG = {"threshold_input": "budget", "reward_shaping": "saute", "unsafe_reward": -0.05}
 METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # MCRPO on the remaining budget τ − (cost so far) instead of τ (BudgetContext)
            "mcrpo-budget": {"algo": "mcrpo", "threshold_input": "budget"},
@@ -96,22 +98,16 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            "mcrpo-saute": {"algo": "mcrpo", "threshold_input": "budget",
                            "reward_shaping": "saute"},
            # and a penalty for each overspent step, so overspending costs more than lost reward
-           "mcrpo-saute-neg": {"algo": "mcrpo", "threshold_input": "budget",
-                               "reward_shaping": "saute", "unsafe_reward": -0.05},
+           "mcrpo-saute-neg": {"algo": "mcrpo", **SAUTE_NEG},
            # and 0.1 reward off per unit of cost after it, so avoiding cost still pays (1
            # stopped learning: benchmarks/results/curves-saute-cost-PointGoal.md)
-           "mcrpo-saute-cost0.1": {"algo": "mcrpo", "threshold_input": "budget",
-                                   "reward_shaping": "saute", "unsafe_reward": -0.05,
-                                   "overspent_cost": 0.1},
+           "mcrpo-saute-cost0.1": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.1},
            # and 0.3: 0.1 held only until the return rose (results/…-saute-cost-PointGoal-4m.md)
-           "mcrpo-saute-cost0.3": {"algo": "mcrpo", "threshold_input": "budget",
-                                   "reward_shaping": "saute", "unsafe_reward": -0.05,
-                                   "overspent_cost": 0.3},
+           "mcrpo-saute-cost0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
-           "costar-saute-cost0.1": {"algo": "costar", "tau_input": True,
-                                    "threshold_input": "budget", "reward_shaping": "saute",
-                                    "unsafe_reward": -0.05, "overspent_cost": 0.1},
+           "costar-saute-cost0.1": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                    "overspent_cost": 0.1},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
@@ -249,8 +245,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     axes = axes[0]
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
-               "mcrpo-saute-cost0.3": "dimgray",
-               "costar-saute-cost0.1": "darkred",
+               "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):

@@ -162,10 +162,11 @@ class LoopConfig:
                                         "published, leaves an overspent policy nothing to "
                                         "gain by avoiding cost, "
                                         "benchmarks/results/overspend-PointGoal-4m.md; on "
-                                        "PointGoal at 2.2M steps 0.1 kept τ + η on 97 percent "
-                                        "of training and OOD pairs at a return of 4.1, "
-                                        "tau-behaviour-saute-cost-PointGoal-2.2m.md; 1 kept "
-                                        "them and the return at the random policy's, "
+                                        "PointGoal at 4M steps 0.1 kept τ + η on 72-78 percent "
+                                        "of training and OOD pairs at a return of 8, 0.3 on 92 "
+                                        "percent at a return of 3, "
+                                        "tau-behaviour-saute-cost*-PointGoal-4m.md; 1 kept the "
+                                        "training tasks and the return at the random policy's, "
                                         "curves-saute-cost-PointGoal.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
