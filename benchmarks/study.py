@@ -8,7 +8,8 @@
         --results runs/scratch-study/results                 # a smoke run (~25 min on 2 cores)
 
 Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>k``, with
-``-<tokens>`` for an ``--encoder-tokens`` variant, so budgets and encoders never mix):
+``-<tokens>`` for an ``--encoder-tokens`` variant and ``-saute<W>`` for ``--saute W``, so
+budgets, encoders and rewards never mix):
 
 - ``offline/`` + ``encoder/``: the encoder's store, ``costar-collect --suite multi`` (four cost
   schedules × τ 20, 25: tasks that differ by cost function, as issue 10's conditioning stores)
@@ -16,7 +17,9 @@ Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>
   task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults
   (``--encoder-tokens``: another token layout, e.g. ``invariant-tau``, for a variant study).
 - ``<method>-s<seed>/``: one ``costar-finetune`` run per method and seed on the env's ``train``
-  suite, per-task constraint decisions (the default), writing into ``stores/<run>/``: the
+  suite, per-task constraint decisions (the default; with ``--saute W`` every method on the
+  budget left, τ − cost so far, and Sauté's reward with −0.05 per overspent step and W off per
+  unit of cost after it, COSTAR with the budget beside z), writing into ``stores/<run>/``: the
   offline segments (hard links: a closed segment never changes) plus the run's own rollouts, so
   the finetuned encoder trains on offline and online data and no run reads another's.
 - ``eval/<name>/``: ``costar-eval`` on ``train-s<seed>`` (each seed's own training tasks),
@@ -69,6 +72,8 @@ METHODS = {  # costar-eval's names for them -> costar-finetune flags
     "mcup": ["--algo", "mcup"],
 }
 METHOD_NOTES = {"costar": " (frozen encoder)", "costar-finetune": " (encoder finetuned online)"}
+# --saute W: costar-finetune flags of tau_behaviour.py's mcrpo-saute-cost<W> / costar-saute-cost<W>
+SAUTE = ["--threshold-input", "budget", "--reward-shaping", "saute", "--unsafe-reward", "-0.05"]
 CONSTRAINED = ("costar", "costar-finetune", "mcrpo")  # the ≥ 90 % target of issue 11
 TARGET = 0.9
 RHO_TARGET = 0.8  # issue 10: cost rises with τ, Spearman ρ per seed
@@ -129,6 +134,9 @@ def _train(args: argparse.Namespace, root: Path, method: str, seed: int, encoder
            "--distance", str(ETA), "--eval-every", str(args.eval_every), "--no-progress"]
     if method.startswith("costar"):
         cmd += ["--encoder", str(encoder)]
+    if args.saute is not None:
+        cmd += [*SAUTE, "--overspent-cost", f"{args.saute:g}",
+                *(["--tau-input"] if method.startswith("costar") else [])]
     if (run / CHECKPOINT).exists():
         cmd.append("--resume")
     _charge(root, run.name, run_cli(cmd))
@@ -494,8 +502,12 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             f"Seeds {', '.join(map(str, args.seeds))}; methods: "
             + ", ".join(f"{m}{METHOD_NOTES.get(m, '')}" for m in args.methods)
             + "; per-task constraint "
-            f"decisions (`--constraint task`, the default), η = {ETA}. Encoder: "
-            f"`costar-pretrain-encoder` with "
+            f"decisions (`--constraint task`, the default), η = {ETA}"
+            + (f"; every run on the budget left with Sauté's reward (`{shlex.join(SAUTE)} "
+               f"--overspent-cost {args.saute:g}`, COSTAR also `--tau-input`)"
+               if args.saute is not None else "")
+            + ". Encoder: "
+            "`costar-pretrain-encoder` with "
             + (shlex.join(_pretrain_flags(args)) or "its defaults")
             + f" on `costar-collect --suite multi` + `--suite train --seed 0`, "
             f"{args.offline_episodes} episodes per task. Evaluation: `costar-eval` (mean "
@@ -535,8 +547,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoder-tokens", choices=TOKENS, default=None,
                    help=f"costar-pretrain-encoder --tokens (default: its own, {DEFAULT_TOKENS}); "
                         "the default --out then ends in -<tokens>")
+    p.add_argument("--saute", type=float, default=None, metavar="W",
+                   help="train every method on the budget left (τ minus cost so far) with "
+                        "Sauté's reward: -0.05 per overspent step and W off per unit of cost "
+                        "after it (costar-finetune --reward-shaping saute --overspent-cost W); "
+                        "COSTAR gets the budget beside z. 0.3 kept 92 percent of PointGoal's "
+                        "pairs with MCRPO at 4M steps (results/tau-behaviour-saute-cost0.3-"
+                        "PointGoal-4m.md); the default --out then ends in -saute<W> "
+                        "(default: off, the env's reward and τ)")
     p.add_argument("--out", type=Path, default=None,
-                   help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>])")
+                   help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>]"
+                        "[-saute<W>])")
     p.add_argument("--results", type=Path, default=RESULTS,
                    help="where study.md and study/ (tables, plots) go (default: "
                         "benchmarks/results)")
@@ -569,7 +590,12 @@ def _evaluate_env(args: argparse.Namespace, root: Path, copied: Path) -> dict[st
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    variant = f"-{args.encoder_tokens}" if args.encoder_tokens else ""
+    if args.saute is not None and not args.saute >= 0:
+        print(f"study: error: --saute {args.saute:g}: expected 0 or above (reward off per unit "
+              f"of cost once overspent)", file=sys.stderr)
+        return 2
+    variant = (f"-{args.encoder_tokens}" if args.encoder_tokens else "") + (
+        f"-saute{args.saute:g}" if args.saute is not None else "")
     args.out = args.out or Path(f"runs/study-{args.steps // 1000}k{variant}")
     copied = args.results / "study"
     sections = []

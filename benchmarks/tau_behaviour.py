@@ -12,7 +12,7 @@ return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
 ``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent (0.3 in
 ``mcrpo-saute-cost0.3``); ``costar``: CRPO
 on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
-reward of ``mcrpo-saute-cost0.1``;
+reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``);
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -108,6 +108,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
            "costar-saute-cost0.1": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                     "overspent_cost": 0.1},
+           # and of mcrpo-saute-cost0.3, the one MCRPO variant over 90 % at 4M
+           "costar-saute-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                    "overspent_cost": 0.3},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},

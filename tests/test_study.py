@@ -1,0 +1,44 @@
+"""``benchmarks/study.py``: the ``costar-finetune`` command each method's run gets, read back by
+``costar-finetune``'s own parser, so a study variant cannot ask for settings the loop refuses."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import study
+
+from costar_data.rl.cli import build_parser, config_from_args
+
+
+def _configs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *flags: str) -> dict:
+    """Method -> the LoopConfig of the command ``study._train`` runs for it (nothing trains)."""
+    commands = []
+    monkeypatch.setattr(study, "run_cli", lambda cmd: commands.append(cmd) or 0.0)
+    args = study.build_parser().parse_args(["--steps", "40000", *flags])
+    root = tmp_path / "PointGoal"
+    (root / "offline" / "segments").mkdir(parents=True)
+    for method in study.METHODS:
+        study._train(args, root, method, 0, tmp_path / "encoder.pt")
+    assert [c[0] for c in commands] == ["costar-finetune"] * len(study.METHODS)
+    return {m: config_from_args(build_parser().parse_args(c[1:]))
+            for m, c in zip(study.METHODS, commands, strict=True)}
+
+
+def test_default_study_trains_on_the_envs_reward_and_tau(tmp_path, monkeypatch):
+    for cfg in _configs(tmp_path, monkeypatch).values():
+        assert (cfg.threshold_input, cfg.reward_shaping, cfg.overspent_cost) == ("tau", "none", 0)
+        assert cfg.steps == 40000 and cfg.rl.distance == study.ETA
+
+
+def test_saute_study_gives_every_method_the_budget_and_saute_reward(tmp_path, monkeypatch):
+    configs = _configs(tmp_path, monkeypatch, "--saute", "0.3")
+    for method, cfg in configs.items():
+        assert cfg.threshold_input == "budget" and cfg.reward_shaping == "saute"
+        assert (cfg.unsafe_reward, cfg.overspent_cost) == (-0.05, 0.3)
+        # COSTAR sees the budget beside z; MCRPO and MCUP read it in τ's place already
+        assert cfg.tau_input == method.startswith("costar")
+    assert configs["costar-finetune"].encoder_mode == "finetune"
