@@ -284,11 +284,19 @@ def _same_setting(key: str, saved: Any, now: Any) -> bool:
     return False
 
 
-def _check_resumable(saved: dict[str, Any], cfg: LoopConfig, path: Path) -> None:
-    saved_cfg = config_from_dict(saved)  # a run from before a setting reads as its old default
+def _holds_run(store: str, segments: list[str]) -> bool:
+    """The store at ``store`` holds every segment the run wrote: its own store, moved or copied
+    along with the run directory, so a resume may append there."""
+    folder = Path(store) / "segments"
+    return bool(segments) and all((folder / name).is_file() for name in segments)
+
+
+def _check_resumable(state: dict[str, Any], cfg: LoopConfig, path: Path) -> None:
+    saved_cfg = config_from_dict(state["config"])  # a run from before a setting: its old default
     for key in _RESUME_KEYS:
         was, now = getattr(saved_cfg, key), getattr(cfg, key)
-        if not _same_setting(key, was, now):
+        moved = key == "store" and _holds_run(now, state["segments"])
+        if not (_same_setting(key, was, now) or moved):
             raise RunCheckpointError(f"{path}: saved {key}={was!r}, this run has {now!r}; "
                                      f"resume with the same settings")
 
@@ -344,7 +352,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
     run_id = secrets.token_hex(4)
     if cfg.resume and (out / CHECKPOINT_NAME).exists():
         state = load_checkpoint(out / CHECKPOINT_NAME)
-        _check_resumable(state["config"], cfg, out / CHECKPOINT_NAME)
+        _check_resumable(state, cfg, out / CHECKPOINT_NAME)
         ac.load_state_dict(state["policy"])
         try:  # e.g. another task count, or Lagrange multipliers missing for crpo_step=lagrangian
             algo.load_state_dict(state["algo"])
@@ -361,7 +369,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
     elif (out / CHECKPOINT_NAME).exists():
         raise RunCheckpointError(f"{out / CHECKPOINT_NAME}: a run is already there; pass "
                                  f"--resume to continue it or choose another --out")
-    discard_unfinished(out, set(segments))
+    discard_unfinished(out, set(segments), Path(cfg.store))
     policy_id = f"{cfg.algo}:{out.name}-{run_id}"
 
     spec = WorkerSpec(store=cfg.store, tasks=tuple(tasks), first_env=0, num_envs=cfg.envs,

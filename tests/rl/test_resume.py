@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -94,6 +96,25 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path):
         assert [int(r["epoch"]) for r in csv.DictReader(f)] == [1, 2, 3]
 
 
+def test_a_run_moved_with_its_store_resumes_there_and_another_store_is_refused(tmp_path):
+    first = train(dataclasses.replace(_config(tmp_path / "store", tmp_path / "run", False),
+                                      steps=EPOCH))
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("store", "run"):
+        shutil.move(tmp_path / name, moved / name)
+    Store(tmp_path / "other", create=True)  # a store without this run's segments
+    with pytest.raises(RunCheckpointError, match=r"saved store=.*resume with the same settings"):
+        train(_config(tmp_path / "other", moved / "run", resume=True))
+
+    result = train(_config(moved / "store", moved / "run", resume=True))
+
+    assert result.segments[:1] == first.segments and len(result.segments) == EPOCHS
+    assert Store(moved / "store").episodes().num_rows == EPOCHS * 40
+    assert not (tmp_path / "store").exists()
+    assert not list((tmp_path / "other" / "segments").glob("*"))
+
+
 def _episode(task_id: str) -> EpisodeData:
     n = 5
     return EpisodeData(task_id=task_id, obs=np.zeros((n, 3)), action=np.zeros((n, 2)),
@@ -120,6 +141,20 @@ def test_discard_removes_only_the_unfinished_segment(tmp_path):
     mark_pending(tmp_path, [(kept, kept.with_name(kept.name + ".partial"))])
     assert discard_unfinished(tmp_path, {kept.name}) == []
     assert kept.exists()
+
+
+def test_discard_after_a_move_looks_in_the_store_it_is_given(tmp_path):
+    # killed mid-epoch, then the store was copied elsewhere: only the copy's segment goes
+    old = Store(tmp_path / "old", create=True)
+    task = "PointGoal:A:tau=25"
+    late = old.writer([task])
+    mark_pending(tmp_path, [(late.path, late.partial_path)])
+    late.write_episode(_episode(task))
+    late.close()
+    shutil.copytree(tmp_path / "old", tmp_path / "new")
+    copy = tmp_path / "new" / "segments" / late.path.name
+    assert discard_unfinished(tmp_path, set(), tmp_path / "new") == [copy]
+    assert late.path.exists() and not copy.exists()
 
 
 def test_discard_refuses_a_segment_a_live_writer_holds(tmp_path):

@@ -152,8 +152,10 @@ def _remove_unlocked(partial: Path) -> None:
     partial.unlink()
 
 
-def discard_unfinished(out: Path, completed: set[str]) -> list[Path]:
-    """Remove the killed epoch's segments, if any; returns what was removed.
+def discard_unfinished(out: Path, completed: set[str], store: Path | None = None) -> list[Path]:
+    """Remove the killed epoch's segments, if any; returns what was removed. With ``store``,
+    they are looked for by name in its segments folder, wherever the record says they were
+    written: a run moved with its store must not touch the old location, which may be a copy.
 
     Raises:
         RunCheckpointError: a pending segment is still being written (a live run holds its
@@ -165,6 +167,8 @@ def discard_unfinished(out: Path, completed: set[str]) -> list[Path]:
     removed = []
     for row in json.loads(pending_path.read_text())["segments"]:
         segment, partial = Path(row["segment"]), Path(row["partial"])
+        if store is not None:
+            segment, partial = (store / "segments" / p.name for p in (segment, partial))
         if segment.name in completed:
             continue
         if partial.exists():
