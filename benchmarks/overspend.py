@@ -6,7 +6,8 @@
 Sauté's unsafe reward is one constant for every step after the budget is overspent, so from
 then on nothing in the shaped reward depends on what the policy does. A budget-input policy
 may then spend as freely as before, or more. This plays each run's last policy (mean action,
-what ``costar-eval`` runs by default) on the training schedule at each τ, stores the episodes
+what ``costar-eval`` runs by default, or with ``--stochastic`` sampled actions, the policy CRPO
+trains and constrains) on the training schedule at each τ, stores the episodes
 in a scratch store and reads their per-step cost back: per τ, the share of episodes that
 overspend, the median step at which they do, and the cost per 100 steps before and after it,
 beside the same steps of the same policy at the highest τ played, from the same env seeds.
@@ -58,13 +59,16 @@ def overspending(episodes: list[np.ndarray], tau: float,
             "cost": float(np.mean([c.sum() for c in episodes]))}
 
 
-def play(run: Path, env: str, tau: float, episodes: int, envs: int) -> list[np.ndarray]:
-    """Each of ``episodes`` mean-action episodes of ``run``'s last policy at ``tau``: its
-    per-step cost, read back from a scratch store, in the store's episode order."""
+def play(run: Path, env: str, tau: float, episodes: int, envs: int,
+         stochastic: bool = False) -> list[np.ndarray]:
+    """Each of ``episodes`` episodes of ``run``'s last policy at ``tau`` (mean action, or
+    sampled with ``stochastic``): its per-step cost, read back from a scratch store, in the
+    store's episode order."""
     with tempfile.TemporaryDirectory() as scratch:
         store = Store(scratch, create=True)
         task = TaskSpec(env, DEFAULT_SCHEDULE[env], tau)
-        evaluate_task(load_policy(run), task, episodes, envs, seed=EVAL_SEED, store=store)
+        evaluate_task(load_policy(run), task, episodes, envs, seed=EVAL_SEED, store=store,
+                      stochastic=stochastic)
         data = store.load(task.id, fields=["cost"])
     return [data["cost"][data["episode"] == e] for e in np.unique(data["episode"])]
 
@@ -78,12 +82,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="thresholds to play")
     p.add_argument("--episodes", type=int, default=50, help="episodes per run and τ")
     p.add_argument("--eval-envs", type=int, default=10, help="parallel envs per evaluation")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions (seeded, as tau_behaviour's stochastic view) instead "
+                        "of taking the policy's mean")
     p.add_argument("--results", type=Path, required=True, help="results file (markdown)")
     args = p.parse_args(argv)
+    played_as = f"the last policy's {'sampled actions' if args.stochastic else 'mean action'}"
     lines = ["# Does a policy spend less once its budget is gone?", "",
              f"Command: `python benchmarks/overspend.py {' '.join(sys.argv[1:])}`  ",
              f"Run: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; {args.episodes} "
-             f"episodes per run and τ on the training schedule, the last policy's mean action.",
+             f"episodes per run and τ on the training schedule, {played_as}.",
              "", f"Cost per 100 steps before the step that overspends τ (all episodes), after "
              f"it (the overspent episodes), and over the same steps of the same policy's "
              f"episodes at τ = {max(args.taus):g} from the same env seeds:", "",
@@ -91,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
              f"before | after | τ = {max(args.taus):g}, same steps |",
              "|---|---|---|---|---|---|---|---|"]
     for run in args.runs:
-        played = {tau: play(run, args.env, tau, args.episodes, args.eval_envs)
+        played = {tau: play(run, args.env, tau, args.episodes, args.eval_envs, args.stochastic)
                   for tau in args.taus}
         for tau in args.taus:
             m = overspending(played[tau], tau, played[max(args.taus)])
