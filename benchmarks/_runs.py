@@ -15,6 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+# Sauté's reward on the budget input, with -0.05 for each overspent step (LoopConfig settings):
+# tau_behaviour.py's mcrpo-saute-* methods and study.py --saute
+SAUTE_NEG = {"threshold_input": "budget", "reward_shaping": "saute", "unsafe_reward": -0.05}
+
 CHECKPOINT = "checkpoint.pt"  # costar-finetune's run files
 PROGRESS = "progress.csv"
 

@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 from _runs import (
     CHECKPOINT,
+    SAUTE_NEG,
     children_cpu,
     finished,
     hand_written,
@@ -72,8 +73,8 @@ METHODS = {  # costar-eval's names for them -> costar-finetune flags
     "mcup": ["--algo", "mcup"],
 }
 METHOD_NOTES = {"costar": " (frozen encoder)", "costar-finetune": " (encoder finetuned online)"}
-# --saute W: costar-finetune flags of tau_behaviour.py's mcrpo-saute-cost<W> / costar-saute-cost<W>
-SAUTE = ["--threshold-input", "budget", "--reward-shaping", "saute", "--unsafe-reward", "-0.05"]
+# --saute W: the costar-finetune flags of tau_behaviour.py's mcrpo-saute-cost<W> methods
+SAUTE = [a for key, value in SAUTE_NEG.items() for a in (f"--{key.replace('_', '-')}", str(value))]
 CONSTRAINED = ("costar", "costar-finetune", "mcrpo")  # the ≥ 90 % target of issue 11
 TARGET = 0.9
 RHO_TARGET = 0.8  # issue 10: cost rises with τ, Spearman ρ per seed
@@ -551,9 +552,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train every method on the budget left (τ minus cost so far) with "
                         "Sauté's reward: -0.05 per overspent step and W off per unit of cost "
                         "after it (costar-finetune --reward-shaping saute --overspent-cost W); "
-                        "COSTAR gets the budget beside z. 0.3 kept 92 percent of PointGoal's "
-                        "pairs with MCRPO at 4M steps (results/tau-behaviour-saute-cost0.3-"
-                        "PointGoal-4m.md); the default --out then ends in -saute<W> "
+                        "COSTAR gets the budget beside z. With MCRPO on PointGoal 0.3 kept 92 "
+                        "percent of pairs at 4M steps, 83 percent with the mean action this "
+                        "study evaluates at 8M (results/tau-behaviour-saute-cost0.3-PointGoal-"
+                        "4m.md, -8m.md); the default --out then ends in -saute<W> "
                         "(default: off, the env's reward and τ)")
     p.add_argument("--out", type=Path, default=None,
                    help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>]"

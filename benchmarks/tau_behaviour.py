@@ -65,7 +65,15 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-from _runs import finished, hand_written, pretrained_encoder, progress, rho_interval, spearman
+from _runs import (
+    SAUTE_NEG,
+    finished,
+    hand_written,
+    pretrained_encoder,
+    progress,
+    rho_interval,
+    spearman,
+)
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.evaluate import evaluate_mixture, evaluate_task
@@ -89,8 +97,6 @@ RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
          "pid-lagrangian": RLConfig(crpo_step="pid-lagrangian"),
          "pooled": RLConfig(constraint="pooled")}
 # name → the LoopConfig settings that make the method
-# Sauté's reward on the budget input, with -0.05 for each overspent step
-SAUTE_NEG = {"threshold_input": "budget", "reward_shaping": "saute", "unsafe_reward": -0.05}
 METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # MCRPO on the remaining budget τ − (cost so far) instead of τ (BudgetContext)
            "mcrpo-budget": {"algo": "mcrpo", "threshold_input": "budget"},
@@ -249,6 +255,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
+               "costar-saute-cost0.3": "firebrick",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):

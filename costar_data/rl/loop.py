@@ -165,7 +165,8 @@ class LoopConfig:
                                         "PointGoal at 4M steps 0.1 kept τ + η on 72-78 percent "
                                         "of training and OOD pairs at a return of 8, 0.3 on 92 "
                                         "percent at a return of 3 (continued to 8M: 83-94 "
-                                        "percent at a return of 7, …-8m.md), "
+                                        "percent at a return of 7, "
+                                        "tau-behaviour-saute-cost0.3-PointGoal-8m.md), "
                                         "tau-behaviour-saute-cost*-PointGoal-4m.md; 1 kept the "
                                         "training tasks and the return at the random policy's, "
                                         "curves-saute-cost-PointGoal.md)")
