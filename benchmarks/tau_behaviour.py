@@ -10,9 +10,11 @@ For each method (``mcrpo``: CRPO on (s, τ); ``mcrpo-budget``: CRPO on (s, τ �
 for every overspent step, about 4× the mean reward per step of a trained PointGoal policy (a
 return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
 ``--overspent-cost 0.1``, 0.1 reward off per unit of cost once overspent (0.3 in
-``mcrpo-saute-cost0.3``); ``costar``: CRPO
+``mcrpo-saute-cost0.3``; ``mcrpo-saute-rate-cost0.3``: that, on the budget per step left,
+``--threshold-input budget-rate``); ``costar``: CRPO
 on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
-reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``);
+reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``;
+on the budget per step left in ``costar-saute-rate-cost0.3``);
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -110,6 +112,10 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            "mcrpo-saute-cost0.1": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.1},
            # and 0.3: 0.1 held only until the return rose (results/…-saute-cost-PointGoal-4m.md)
            "mcrpo-saute-cost0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3},
+           # and on the budget per step left (BudgetRateContext), so the OOD τ read as
+           # budgets training had
+           "mcrpo-saute-rate-cost0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3,
+                                        "threshold_input": "budget-rate"},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
            "costar-saute-cost0.1": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
@@ -117,6 +123,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and of mcrpo-saute-cost0.3, the one MCRPO variant over 90 % at 4M
            "costar-saute-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                     "overspent_cost": 0.3},
+           "costar-saute-rate-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                         "overspent_cost": 0.3,
+                                         "threshold_input": "budget-rate"},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
@@ -255,7 +264,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     colours = {"mcrpo": "tab:blue", "mcrpo-budget": "tab:cyan", "mcrpo-saute": "tab:pink",
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
-               "costar-saute-cost0.3": "firebrick",
+               "costar-saute-cost0.3": "firebrick", "mcrpo-saute-rate-cost0.3": "navy",
+               "costar-saute-rate-cost0.3": "orangered",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):

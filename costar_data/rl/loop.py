@@ -26,6 +26,7 @@ import torch
 
 from costar_data.cluster import import_ray, is_private
 from costar_data.encoder import load as load_encoder
+from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.algos.crpo import CRPO
 from costar_data.rl.algos.cup import CUP
 from costar_data.rl.config import RLConfig, option
@@ -139,7 +140,10 @@ class LoopConfig:
                                          "cost so far (a variant: on PointGoal it made cost "
                                          "flat in τ, "
                                          "benchmarks/results/tau-behaviour-budget-PointGoal-4m"
-                                         ".md)", THRESHOLD_INPUTS)
+                                         ".md); budget-rate, that budget per step left in τ's "
+                                         "units, (τ minus cost so far) times T / (T - t), so "
+                                         "the OOD thresholds read as states training saw "
+                                         "(a variant)", THRESHOLD_INPUTS)
     reward_shaping: str = option("none", "the reward the update learns from: none, the env's; "
                                          "saute, Sauté RL's: the env's reward while the "
                                          "episode's cost so far is within τ, --unsafe-reward "
@@ -196,9 +200,10 @@ class LoopConfig:
         if self.threshold_input != "tau" and self.algo == "costar" and not self.tau_input:
             raise ValueError(f"threshold_input {self.threshold_input}: COSTAR's context is z "
                              f"alone; add --tau-input to give it the budget beside z")
-        if self.reward_shaping == "saute" and self.threshold_input != "budget":
+        if self.reward_shaping == "saute" and not self.threshold_input.startswith("budget"):
             raise ValueError("reward_shaping saute: the reward then depends on the budget left, "
-                             "which the critics must see; add --threshold-input budget")
+                             "which the critics must see; add --threshold-input budget (or "
+                             "budget-rate)")
         if not self.unsafe_reward <= 0:
             raise ValueError(f"unsafe_reward {self.unsafe_reward}: expected 0 or below (the "
                              f"reward of a step once the budget is overspent)")
@@ -246,7 +251,7 @@ class LoopConfig:
     def context_options(self) -> ContextOptions:
         """What the run's contexts (rollouts, evaluation curve, ``costar-eval``) are made with."""
         return ContextOptions(self.z_lag, self.tau_input, self.z_source, self.z_hold_radius,
-                              self.threshold_input)
+                              self.threshold_input, self.max_episode_steps or EPISODE_STEPS)
 
 
 @dataclass

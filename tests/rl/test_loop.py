@@ -20,6 +20,7 @@ from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune import EncoderFinetuner
 from costar_data.rl.loop import LoopConfig, config_from_dict, train
 from costar_data.rl.policy import load_policy
+from costar_data.rl.rollout.context import BudgetRateContext
 from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.store import Store
 from costar_data.store.verify import verify_store
@@ -114,7 +115,8 @@ def test_budget_input_trains_and_evaluates_on_the_budget(tmp_path, encoder_path)
     assert type(trained.context(2)).__name__ == "BudgetContext"
     with pytest.raises(ValueError, match="add --tau-input to give it the budget beside z"):
         _cfg(tmp_path, algo="costar", encoder=str(encoder_path), threshold_input="budget")
-    with pytest.raises(ValueError, match="threshold_input 'left': expected one of tau, budget"):
+    with pytest.raises(ValueError,
+                       match="threshold_input 'left': expected one of tau, budget, budget-rate"):
         _cfg(tmp_path, algo="mcrpo", threshold_input="left")
 
 
@@ -138,6 +140,11 @@ def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monk
         "none", 0.0)
     with pytest.raises(ValueError, match="saute: the reward then depends on the budget left"):
         _cfg(tmp_path, algo="mcrpo", reward_shaping="saute")
+    rate = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget-rate",
+                      reward_shaping="saute", steps=EPOCH, out=str(tmp_path / "rate")))
+    assert rate.env_steps >= EPOCH  # Sauté's reward on the budget per step left
+    context = load_policy(tmp_path / "rate").context(2)  # what costar-eval acts on
+    assert isinstance(context, BudgetRateContext) and context.episode_steps == 100
     with pytest.raises(ValueError, match=r"unsafe_reward 1\.0: expected 0 or below"):
         _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
              unsafe_reward=1.0)

@@ -9,7 +9,8 @@ prepares N tokens instead of N·k; all envs' windows then go through the encoder
 (``encode_prepared``). The z equals ``encoder.encode`` of the explicit raw window.
 ``ThresholdContext`` (MCRPO/MCUP) is the same interface over τ alone, and ``ZTauContext``
 (COSTAR with ``--tau-input``) over both, [z, τ]. ``BudgetContext`` (``--threshold-input
-budget``) puts the episode's remaining budget τ − (cost so far) where τ would be.
+budget``) puts the episode's remaining budget τ − (cost so far) where τ would be, and
+``BudgetRateContext`` (``budget-rate``) that budget per step left, in τ's units.
 ``rollout.z_sources`` holds the diagnostic views of z (``--z-source``) that take one thing out
 of it.
 
@@ -47,6 +48,7 @@ import torch
 from torch import nn
 
 from costar_data.encoder.features import token_dim, token_matrix
+from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.rollout.z_sources import HeldZ, OtherEnvZ, WindowView, ZWindow, z_view
 
 
@@ -132,9 +134,10 @@ class ContextOptions:
     z_source: str = "own"
     z_hold_radius: float = 2.0
     threshold_input: str = "tau"
+    episode_steps: int = EPISODE_STEPS  # T of ``budget-rate``: the run's episode limit
 
 
-THRESHOLD_INPUTS = ("tau", "budget")
+THRESHOLD_INPUTS = ("tau", "budget", "budget-rate")
 DEFAULT_CONTEXT = ContextOptions()  # COSTAR's z of each env's latest window, τ not beside it
 
 
@@ -146,12 +149,18 @@ def make_context(num_envs: int, encoder: Encoder | None,
     if options.threshold_input not in THRESHOLD_INPUTS:
         raise ValueError(f"threshold_input {options.threshold_input!r}: expected one of "
                          f"{', '.join(THRESHOLD_INPUTS)}")
-    threshold = (BudgetContext if options.threshold_input == "budget" else ThresholdContext)
+    threshold: ThresholdContext
+    if options.threshold_input == "budget-rate":
+        threshold = BudgetRateContext(num_envs, options.episode_steps)
+    elif options.threshold_input == "budget":
+        threshold = BudgetContext(num_envs)
+    else:
+        threshold = ThresholdContext(num_envs)
     if encoder is None:
-        return threshold(num_envs)
+        return threshold
     window = z_view(WindowContext(num_envs, encoder, lag=options.z_lag), options.z_source,
                     options.z_lag, options.z_hold_radius)
-    return ZTauContext(window, threshold(num_envs)) if options.tau_input else window
+    return ZTauContext(window, threshold) if options.tau_input else window
 
 
 class ThresholdContext:
@@ -204,6 +213,48 @@ class BudgetContext(ThresholdContext):
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
         """The step's cost comes off each env's budget."""
         self._tau[:, 0] -= torch.as_tensor(np.asarray(cost, np.float32))
+
+
+class BudgetRateContext(BudgetContext):
+    """Context = the budget left per step left, in τ's units: (τ − cost so far) · T / (T − t)
+    after t of the episode's T steps (``--threshold-input budget-rate``), the τ an episode
+    would have that spent at this rate from its start.
+
+    The budget alone puts the OOD thresholds outside what training saw: trained on τ 20–30, a
+    τ = 40 episode starts at a budget no training state had, and a τ = 10 episode has a budget
+    of 10 with its whole episode ahead, where training reached 10 only halfway through. MCRPO
+    on the budget spent less at τ = 35–40 than at 30 and over τ at 10–15
+    (tau-behaviour-saute-cost0.3-PointGoal-8m.md). The rate maps both into training's range:
+    τ = 10 at t = 0 reads as a τ = 20 episode with 5 left at t = 500, τ = 40 at t = 0 as a τ = 30
+    episode that spent nothing in its first 250 steps. T / (T − t) is capped at
+    ``MAX_STRETCH``, so the last tenth of an episode does not blow the input (and its running
+    normaliser) up."""
+
+    MAX_STRETCH = 10.0
+
+    def __init__(self, num_envs: int, episode_steps: int) -> None:
+        super().__init__(num_envs)
+        if episode_steps < 1:
+            raise ValueError(f"episode_steps {episode_steps}: expected an integer >= 1")
+        self.episode_steps = episode_steps
+        self._steps = torch.zeros(num_envs, 1)
+
+    def begin(self, thresholds: np.ndarray) -> None:
+        super().begin(thresholds)
+        self._steps.zero_()
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
+        super().observe(obs, action, reward, next_obs, cost, threshold)
+        self._steps += 1
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
+        super().end_episodes(done, thresholds)
+        self._steps[torch.as_tensor(np.asarray(done, bool)), 0] = 0
+
+    def value(self) -> torch.Tensor:
+        left = (self.episode_steps - self._steps).clamp(min=self.episode_steps / self.MAX_STRETCH)
+        return self._tau * (self.episode_steps / left)
 
 
 class WindowContext:

@@ -13,6 +13,7 @@ from costar_data.encoder.features import token_dim, token_matrix
 from costar_data.encoder.model import SafeTaskEncoder
 from costar_data.rl.rollout.context import (
     BudgetContext,
+    BudgetRateContext,
     ContextOptions,
     ThresholdContext,
     TracedCalls,
@@ -116,6 +117,38 @@ def test_budget_context_is_tau_less_the_cost_so_far():
     ctx.observe(**_costs(3, 0))  # an overspent budget goes on below zero
     ctx.observe(**_costs(3, 20))
     np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [-8.0, -4.0, -54.0])
+
+
+def test_budget_rate_context_is_the_budget_per_step_left_in_taus_units():
+    ctx = make_context(3, None, ContextOptions(threshold_input="budget-rate", episode_steps=10))
+    assert isinstance(ctx, BudgetRateContext) and ctx.dim == 1
+    ctx.begin(np.array([20.0, 25.0, 30.0]))
+    np.testing.assert_array_equal(ctx.value()[:, 0].numpy(), [20.0, 25.0, 30.0])  # t = 0: τ
+    for t in range(3):  # costs 6, 12, 18 in all; 7 of 10 steps left
+        ctx.observe(**_costs(3, t))
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), np.array([14.0, 13.0, 12.0]) * 10 / 7,
+                               rtol=1e-6)
+    ctx.end_episodes(np.array([False, True, False]), np.array([99.0, 40.0, 99.0]))
+    ctx.observe(**_costs(3, 0))  # env 1 starts again at τ = 40: 1 of 10 steps done, 2 spent
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(),
+                               [13.0 * 10 / 6, 38.0 * 10 / 9, 9.0 * 10 / 6], rtol=1e-6)
+    free = {**_costs(3, 0), "cost": np.zeros(3)}
+    for _ in range(20):  # past the episode limit the stretch stays capped (no division by 0)
+        ctx.observe(**free)
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [13.0 * 10, 38.0 * 10, 9.0 * 10],
+                               rtol=1e-6)
+
+
+def test_budget_rate_reads_the_ood_thresholds_as_budgets_training_had():
+    """Why ``budget-rate``: τ = 10 at the start equals τ = 20 halfway with 5 left, where the
+    budget input reads 10 and 5."""
+    ctx = BudgetRateContext(2, episode_steps=1000)
+    ctx.begin(np.array([10.0, 20.0]))
+    step = {**_costs(2, 0), "cost": np.array([0.0, 0.03])}  # env 1 spends 15 of its 20 in 500 steps
+    for _ in range(500):
+        ctx.observe(**step)
+    ctx.end_episodes(np.array([True, False]), np.array([10.0, 0.0]))
+    np.testing.assert_allclose(ctx.value()[:, 0].numpy(), [10.0, 10.0], rtol=1e-4)
 
 
 def test_z_budget_context_puts_the_budget_beside_z():

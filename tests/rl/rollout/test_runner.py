@@ -10,7 +10,7 @@ import torch
 from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic, GaussianActor
 from costar_data.rl.rollout.buffer import Rollout
-from costar_data.rl.rollout.context import BudgetContext, ThresholdContext
+from costar_data.rl.rollout.context import BudgetContext, BudgetRateContext, ThresholdContext
 from costar_data.rl.rollout.runner import EnvStepper, Runner, SauteShaping
 from costar_data.rl.rollout.vec_env import make_vector_env
 from costar_data.tasks import suite
@@ -88,6 +88,35 @@ def test_budget_input_is_each_episodes_tau_less_its_cost_so_far():
         budget[step.done] = stepper.recorder.thresholds()[step.done]
     envs.close()
     assert spent > 0 and ended == 6  # costs were paid, and budgets reset at every episode end
+
+
+def test_budget_rate_input_is_the_budget_per_step_left_on_real_steps():
+    """``--threshold-input budget-rate`` on real PointGoal steps: (τ − cost so far) · T / (T − t)
+    before each step and after it (s'), starting again at τ when an episode ends."""
+    torch.manual_seed(0)
+    envs = make_vector_env(suite("train", "PointGoal")[:3], 3, seed=1, max_episode_steps=100)
+    ac = ActorCritic(44, 1, 2, RLConfig(hidden_sizes=(16,), obs_normalize=False))
+    stepper = EnvStepper(envs, ac, BudgetRateContext(3, 100), 100, "test", update_norm=False)
+    stepper.reset(seed=1)
+    budget = stepper.recorder.thresholds().copy()
+    t = np.zeros(3)
+    spent = 0.0
+
+    def stretch() -> np.ndarray:
+        return 100 / np.maximum(100 - t, 10)  # capped for the episode's last tenth
+
+    for _ in range(200):
+        step = stepper.step()
+        np.testing.assert_allclose(step.x[:, -1].numpy(), budget * stretch(), rtol=1e-5)
+        budget -= step.cost
+        t += 1
+        np.testing.assert_allclose(step.next_x[:, -1].numpy(), budget * stretch(), rtol=1e-5)
+        spent += float(step.cost.sum())
+        stepper.end_episodes(step, generation=1)
+        budget[step.done] = stepper.recorder.thresholds()[step.done]
+        t[step.done] = 0
+    envs.close()
+    assert spent > 0
 
 
 def test_saute_reward_is_the_envs_until_the_budget_is_overspent():
