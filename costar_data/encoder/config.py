@@ -11,9 +11,10 @@ from typing import Any
 
 ARCHS = ("transformer", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
-TOKENS = ("paper", "invariant", "invariant-tau", "invariant-tau-nocost")  # see tokens.py
+TOKENS = ("paper", "invariant", "invariant-tau", "invariant-tau-nocost",
+          "invariant-notau")  # see tokens.py
 DEFAULT_TOKENS = "invariant"
-LABELS = ("task", "constraint", "recent")  # contrastive labels; windows.py uses these
+LABELS = ("task", "constraint", "recent", "recent-cost")  # contrastive labels; see windows.py
 
 
 def _field(default: Any, help: str, **extra: Any) -> Any:
@@ -71,7 +72,9 @@ class EncoderConfig:
         "on Goal envs, speed-by-cost histogram on Velocity envs), 'invariant-tau' (the same "
         "plus Fourier features of tau; a variant), 'invariant-tau-nocost' (the same with the "
         "window's cost zeroed, so z never sees a cost event; a variant for Goal envs, whose "
-        "layout the lidar shows) or 'paper' (raw concat)",
+        "layout the lidar shows), 'invariant-notau' ('invariant' with tau zeroed, so z "
+        "cannot carry tau and stays in range at thresholds training never had; pretrain it "
+        "with --labels recent-cost) or 'paper' (raw concat)",
         choices=TOKENS,
     )
 
@@ -107,7 +110,9 @@ class PretrainConfig:
         "k/4 steps; a window that crossed a switch less than k/4 steps ago is not drawn; "
         "positives from different episodes: with recency pooling z follows a switch sooner), "
         "'constraint' (the same over the whole window; the default until 2026-12-21) or "
-        "'task' (the paper's: the task id, any window, positives from any episode)",
+        "'task' (the paper's: the task id, any window, positives from any episode) or "
+        "'recent-cost' ('recent' with tau left out: the cost function alone, for "
+        "--tokens invariant-notau, where tau is given to the policy beside z)",
         choices=LABELS,
     )
     groups: int = _field(

@@ -52,6 +52,15 @@ Layouts (``EncoderConfig.tokens``):
   train suite's tasks as ``invariant-tau`` does (benchmarks/results/conditioning-nocost.md).
   On Velocity envs the limit shows only through cost, so it cannot read the limit there.
 
+* ``invariant-notau`` — ``invariant`` with τ set to zero before anything is derived, so z is a
+  function of the transitions alone and cannot carry τ: pretrain it with ``recent-cost`` labels
+  (the cost function alone) and give the policy τ, or the budget, beside z (``costar-finetune
+  --tau-input``). An encoder that reads τ from its token reads it as a class: at τ outside its
+  store's range z lands 18–33 in-range standard deviations away on PointGoal, past the policy
+  normaliser's clip (benchmarks/results/tau-extrapolation-encoders-PointGoal.md), and COSTAR
+  with the budget beside such a z breaks down at exactly those τ
+  (tau-behaviour-saute-cost0.3-costar-PointGoal-4m.md). A variant.
+
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
 """
@@ -206,6 +215,11 @@ class TokenLayout:
         return not self.kind.endswith("-nocost")
 
     @property
+    def _sees_tau(self) -> bool:
+        """False for ``invariant-notau``: ``derive`` zeroes the τ column first."""
+        return not self.kind.endswith("-notau")
+
+    @property
     def _next_obs_start(self) -> int:
         """Column where s' starts in a raw token (after s, a, r)."""
         return self.obs_dim + self.act_dim + 1
@@ -233,6 +247,8 @@ class TokenLayout:
         if not self._sees_cost:
             raw = torch.cat([raw[..., :-2], torch.zeros_like(raw[..., -2:-1]), raw[..., -1:]],
                             dim=-1)
+        if not self._sees_tau:
+            raw = torch.cat([raw[..., :-1], torch.zeros_like(raw[..., -1:])], dim=-1)
         next_start = self._next_obs_start
         if self.env in GOAL_ENVS:
             hazards = [slice(start + HAZARD_LIDAR.start, start + HAZARD_LIDAR.stop)

@@ -128,6 +128,10 @@ def pretrain(
 def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: bool,
               ranks: distributed.Ranks | None, device: torch.device) -> PretrainResult | None:
     started = time.perf_counter()
+    if model_config.tokens.endswith("-notau") and config.labels != "recent-cost":
+        raise EncoderDataError(f"labels = {config.labels!r}: {model_config.tokens} tokens do "
+                               f"not show τ, so tasks that differ only by τ cannot be told "
+                               f"apart; use labels = 'recent-cost'")
     store = open_store(config.store, skip_damaged=config.skip_damaged)
     damaged = store.catalog().damaged
     if ranks is None or ranks.main:

@@ -21,6 +21,9 @@ Contrastive labels (``labels``):
   the newest transitions. With the recency pooling of ``EncoderConfig.pool_halflife`` the online
   z follows a switch in ~15 steps instead of 20-40; with the plain mean this label alone did not
   (benchmarks/results/conditioning-pool.md).
+* ``recent-cost``: as ``recent``, with τ left out of the label: the cost function alone (layout
+  or velocity limit), for an encoder whose tokens do not show τ (``invariant-notau``), so tasks
+  that differ only by τ are one label instead of negatives no z could separate.
 * ``task``: the COSTAR paper's: the label is the task id, any window (also across the switch),
   the positive from any episode of the task.
 """
@@ -152,7 +155,7 @@ class WindowSampler:
         device: where the tokens live and windows are gathered.
         tokens: token layout kind (``tokens.py``); None takes the normaliser's, else
             ``invariant``.
-        labels: ``constraint`` or ``task`` (module docstring).
+        labels: ``recent``, ``recent-cost``, ``constraint`` or ``task`` (module docstring).
     """
 
     def __init__(
@@ -226,11 +229,16 @@ class WindowSampler:
             return np.full(len(t), self._label_index(self.task_ids[index]), np.int64)
         spec = self.specs[index]
         horizon = int(t.max(initial=0)) + 1
-        per_step = np.array([self._label_index(spec.constraint_at(step).id)
+        per_step = np.array([self._label_index(self._constraint_label(spec, step))
                              for step in range(horizon)], dtype=np.int64)
-        span = recent_steps(self.window) if self.labels == "recent" else self.window
+        span = recent_steps(self.window) if self.labels.startswith("recent") else self.window
         first = np.maximum(t - (span - 1), 0)
         return np.where(per_step[first] == per_step[t], per_step[t], -1)
+
+    def _constraint_label(self, spec: TaskSpec, step: int) -> str:
+        """The constraint active at ``step``: its id, or env and cost function (``recent-cost``)."""
+        active = spec.constraint_at(step)
+        return f"{active.env}:{active.schedule}" if self.labels == "recent-cost" else active.id
 
     def _prepare(self, task_indices: Iterable[int], arrays: Sequence[Mapping[str, np.ndarray]],
                  offset: int) -> tuple[torch.Tensor, _Rows]:

@@ -105,6 +105,8 @@ def _bad_stores(train_store: Path, one_task_store: Path, tmp_path: Path) -> list
         ([str(not_a_store)], "not a store: no segments/ directory"),
         ([str(one_task_store)], "1 task(s) with episodes; contrastive training needs at least 2"),
         ([str(train_store), "--batch-tasks", "9"], "has only 8 constraint labels"),  # 4 τ × A, B
+        ([str(train_store), "--tokens", "invariant-notau"],
+         "invariant-notau tokens do not show τ"),  # with labels that need τ
     ]
     if not torch.cuda.is_available():
         cases.append(([str(train_store), "--device", "cuda"], "no CUDA device is available"))

@@ -145,28 +145,35 @@ def test_invariant_tau_adds_fourier_features_that_separate_close_thresholds(env_
 
 
 @pytest.mark.parametrize(("env_name", "obs_dim"), [("PointGoal", 44), ("SwimmerVelocity", 8)])
-def test_nocost_tokens_and_z_do_not_depend_on_the_windows_cost(env_name, obs_dim):
-    # The same transitions with and without cost events: invariant-tau's z tells them apart,
-    # invariant-tau-nocost's derives the same tokens (the cost column zero) and the same z.
+@pytest.mark.parametrize(("blind", "seeing", "column"), [
+    ("invariant-tau-nocost", "invariant-tau", -2),  # the cost c: events vs none
+    ("invariant-notau", "invariant", -1),  # τ: 25 vs 40
+])
+def test_blind_tokens_and_z_do_not_depend_on_the_column_they_zero(env_name, obs_dim, blind,
+                                                                   seeing, column):
+    # The same transitions with two values of one column: the seeing layout's z tells them
+    # apart, the blind one derives the same tokens (the column zero) and the same z.
     rng = np.random.default_rng(0)
     raw = torch.as_tensor(rng.uniform(0, 1, (2, 64, token_dim(obs_dim, 2))),
                           dtype=torch.float32)
-    raw[..., -1] = 25.0
-    costly = raw.clone()
-    raw[..., -2], costly[..., -2] = 0.0, (torch.arange(64) % 3 == 0).float()
+    raw[..., -2], raw[..., -1] = 0.0, 25.0
+    other = raw.clone()
+    other[..., column] = (torch.arange(64) % 3 == 0).float() if column == -2 else 40.0
     zs = {}
-    for tokens in ("invariant-tau", "invariant-tau-nocost"):
+    for tokens in (seeing, blind):
         torch.manual_seed(0)
         encoder = SafeTaskEncoder(EncoderConfig(tokens=tokens), obs_dim, 2, env=env_name)
-        zs[tokens] = encoder.encode(raw), encoder.encode(costly)
-    nocost = TokenLayout.build("invariant-tau-nocost", env_name, obs_dim, 2)
-    with_cost = TokenLayout.build("invariant-tau", env_name, obs_dim, 2)
-    assert nocost.dim == with_cost.dim
-    torch.testing.assert_close(nocost.derive(costly), nocost.derive(raw))
-    torch.testing.assert_close(nocost.derive(raw), with_cost.derive(raw))  # cost 0: the same
-    assert torch.all(nocost.derive(costly)[..., -2] == 0)
-    torch.testing.assert_close(*zs["invariant-tau-nocost"])
-    assert not torch.allclose(*zs["invariant-tau"])
+        zs[tokens] = encoder.encode(raw), encoder.encode(other)
+    blind_layout = TokenLayout.build(blind, env_name, obs_dim, 2)
+    seeing_layout = TokenLayout.build(seeing, env_name, obs_dim, 2)
+    assert blind_layout.dim == seeing_layout.dim
+    torch.testing.assert_close(blind_layout.derive(other), blind_layout.derive(raw))
+    zeroed = raw.clone()
+    zeroed[..., column] = 0.0
+    torch.testing.assert_close(blind_layout.derive(raw), seeing_layout.derive(zeroed))
+    assert torch.all(blind_layout.derive(other)[..., column] == 0)
+    torch.testing.assert_close(*zs[blind])
+    assert not torch.allclose(*zs[seeing])
 
 
 @pytest.mark.parametrize("env_name", list(ENV_OBS_DIMS))

@@ -214,6 +214,24 @@ def test_recent_labels_draw_windows_past_a_switch_by_their_last_steps(multi_stor
     assert not (pairs.anchor.episode == pairs.positive.episode).any()
 
 
+def test_recent_cost_labels_join_the_thresholds_of_one_cost_function(multi_store) -> None:
+    # The multi suite's τ 20 and 25 of each layout are one label: an encoder that does not see
+    # τ (invariant-notau) is asked for the cost function alone.
+    k = 32
+    tasks, sampler = _multi_sampler(multi_store, "recent-cost", k)
+    assert sorted(sampler.label_ids) == ["PointGoal:A", "PointGoal:B"]
+    pairs = sampler.sample_pairs(400, 2)
+    taus = set()
+    for batch in (pairs.anchor, pairs.positive):
+        for task, label, end in zip(batch.task.numpy().ravel(), batch.label.numpy().ravel(),
+                                    batch.t_last.numpy().ravel(), strict=True):
+            active = tasks[task].constraint_at(int(end))
+            assert sampler.label_ids[label] == f"PointGoal:{active.schedule}"
+            taus.add(tasks[task].threshold)
+    assert taus == {20.0, 25.0}
+    assert (pairs.anchor.task != pairs.positive.task).any()  # positives across τ
+
+
 def test_task_labels_keep_the_papers_pairs(multi_store) -> None:
     tasks, sampler = _multi_sampler(multi_store, "task")
     assert sampler.label_ids == [t.id for t in tasks]
