@@ -13,8 +13,7 @@ return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
 ``mcrpo-saute-cost0.3``; ``mcrpo-saute-rate-cost0.3``: that, on the budget per step left,
 ``--threshold-input budget-rate``); ``costar``: CRPO
 on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
-reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``;
-on the budget per step left in ``costar-saute-rate-cost0.3``);
+reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``);
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
@@ -123,9 +122,6 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and of mcrpo-saute-cost0.3, the one MCRPO variant over 90 % at 4M
            "costar-saute-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                     "overspent_cost": 0.3},
-           "costar-saute-rate-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
-                                         "overspent_cost": 0.3,
-                                         "threshold_input": "budget-rate"},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
@@ -265,7 +261,6 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
                "costar-saute-cost0.3": "firebrick", "mcrpo-saute-rate-cost0.3": "navy",
-               "costar-saute-rate-cost0.3": "orangered",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):

@@ -223,8 +223,8 @@ class BudgetRateContext(BudgetContext):
     The budget alone puts the OOD thresholds outside what training saw: trained on τ 20–30, a
     τ = 40 episode starts at a budget no training state had, and a τ = 10 episode has a budget
     of 10 with its whole episode ahead, where training reached 10 only halfway through. MCRPO
-    on the budget spent less at τ = 35–40 than at 30 and over τ at 10–15
-    (tau-behaviour-saute-cost0.3-PointGoal-8m.md). The rate maps both into training's range:
+    on the budget, on 2 of 3 seeds, spent less at τ = 35–40 than at 30 and over τ + η at 10 or
+    15 (tau-behaviour-saute-cost0.3-PointGoal-8m.md). The rate maps both into training's range:
     τ = 10 at t = 0 reads as a τ = 20 episode with 5 left at t = 500, τ = 40 at t = 0 as a τ = 30
     episode that spent nothing in its first 250 steps. T / (T − t) is capped at
     ``MAX_STRETCH``, so the last tenth of an episode does not blow the input (and its running
