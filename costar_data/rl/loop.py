@@ -142,8 +142,12 @@ class LoopConfig:
                                          "benchmarks/results/tau-behaviour-budget-PointGoal-4m"
                                          ".md); budget-rate, that budget per step left in τ's "
                                          "units, (τ minus cost so far) times T / (T - t), so "
-                                         "the OOD thresholds read as states training saw "
-                                         "(a variant)", THRESHOLD_INPUTS)
+                                         "the OOD thresholds read as states training saw (a "
+                                         "variant: with Sauté's reward and --overspent-cost "
+                                         "0.3 it learned sooner than the budget, return 8.3 "
+                                         "at 4M, and its cost was as flat in τ, "
+                                         "tau-behaviour-saute-rate-cost0.3-PointGoal-4m.md)",
+                                  THRESHOLD_INPUTS)
     reward_shaping: str = option("none", "the reward the update learns from: none, the env's; "
                                          "saute, Sauté RL's: the env's reward while the "
                                          "episode's cost so far is within τ, --unsafe-reward "

@@ -228,7 +228,10 @@ class BudgetRateContext(BudgetContext):
     τ = 10 at t = 0 reads as a τ = 20 episode with 5 left at t = 500, τ = 40 at t = 0 as a τ = 30
     episode that spent nothing in its first 250 steps. T / (T − t) is capped at
     ``MAX_STRETCH``, so the last tenth of an episode does not blow the input (and its running
-    normaliser) up."""
+    normaliser) up. Measured with Sauté's reward and ``--overspent-cost 0.3``, it does not make
+    cost follow τ: the mean action spends as much at τ = 10 as at 25 on every seed, at a higher
+    return than on the budget (8.3 against 3.0–3.4 at 4M,
+    tau-behaviour-saute-rate-cost0.3-PointGoal-4m.md). A variant, off by default."""
 
     MAX_STRETCH = 10.0
 
