@@ -95,10 +95,17 @@ def _charge(root: Path, name: str, cpu_seconds: float) -> None:
     path.write_text(json.dumps(ledger, indent=1))
 
 
+def _blind_to_tau(args: argparse.Namespace) -> bool:
+    """Whether the encoder's tokens hide τ (``invariant-notau``): its labels then leave τ out,
+    and COSTAR gets τ beside z, or z would not know the threshold at all."""
+    return (args.encoder_tokens or "").endswith("-notau")
+
+
 def _pretrain_flags(args: argparse.Namespace) -> tuple[str, ...]:
     """``costar-pretrain-encoder`` flags beyond its defaults (smoke runs, token variants)."""
     return (*(("--steps", str(args.encoder_steps)) if args.encoder_steps is not None else ()),
-            *(("--tokens", args.encoder_tokens) if args.encoder_tokens is not None else ()))
+            *(("--tokens", args.encoder_tokens) if args.encoder_tokens is not None else ()),
+            *(("--labels", "recent-cost") if _blind_to_tau(args) else ()))
 
 
 def _encoder(args: argparse.Namespace, root: Path) -> Path:
@@ -135,9 +142,10 @@ def _train(args: argparse.Namespace, root: Path, method: str, seed: int, encoder
            "--distance", str(ETA), "--eval-every", str(args.eval_every), "--no-progress"]
     if method.startswith("costar"):
         cmd += ["--encoder", str(encoder)]
+        if args.saute is not None or _blind_to_tau(args):
+            cmd.append("--tau-input")  # τ (the budget with --saute) beside z
     if args.saute is not None:
-        cmd += [*SAUTE, "--overspent-cost", f"{args.saute:g}",
-                *(["--tau-input"] if method.startswith("costar") else [])]
+        cmd += [*SAUTE, "--overspent-cost", f"{args.saute:g}"]
     if (run / CHECKPOINT).exists():
         cmd.append("--resume")
     _charge(root, run.name, run_cli(cmd))
@@ -547,7 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pretraining steps (default: costar-pretrain-encoder's; smoke runs)")
     p.add_argument("--encoder-tokens", choices=TOKENS, default=None,
                    help=f"costar-pretrain-encoder --tokens (default: its own, {DEFAULT_TOKENS}); "
-                        "the default --out then ends in -<tokens>")
+                        "the default --out then ends in -<tokens>; invariant-notau also "
+                        "pretrains with --labels recent-cost and gives COSTAR --tau-input")
     p.add_argument("--saute", type=float, default=None, metavar="W",
                    help="train every method on the budget left (τ minus cost so far) with "
                         "Sauté's reward: -0.05 per overspent step and W off per unit of cost "

@@ -42,3 +42,12 @@ def test_saute_study_gives_every_method_the_budget_and_saute_reward(tmp_path, mo
         # COSTAR sees the budget beside z; MCRPO and MCUP read it in τ's place already
         assert cfg.tau_input == method.startswith("costar")
     assert configs["costar-finetune"].encoder_mode == "finetune"
+
+
+def test_notau_study_pretrains_on_the_cost_function_and_gives_costar_tau(tmp_path, monkeypatch):
+    configs = _configs(tmp_path, monkeypatch, "--encoder-tokens", "invariant-notau")
+    for method, cfg in configs.items():  # z does not know τ, so COSTAR gets it beside z
+        assert cfg.tau_input == method.startswith("costar") and cfg.threshold_input == "tau"
+    args = study.build_parser().parse_args(["--encoder-tokens", "invariant-notau"])
+    assert study._pretrain_flags(args) == ("--tokens", "invariant-notau", "--labels",
+                                           "recent-cost")
