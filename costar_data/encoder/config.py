@@ -74,7 +74,9 @@ class EncoderConfig:
         "window's cost zeroed, so z never sees a cost event; a variant for Goal envs, whose "
         "layout the lidar shows), 'invariant-notau' ('invariant' with tau zeroed, so z "
         "cannot carry tau and stays in range at thresholds training never had; pretrain it "
-        "with --labels recent-cost) or 'paper' (raw concat)",
+        "with --labels recent-cost; on PointGoal, with the budget beside z and Sauté's "
+        "reward, cost then followed tau on 3 of 3 seeds: "
+        "tau-behaviour-saute-cost0.3-costar-notau-PointGoal-4m.md) or 'paper' (raw concat)",
         choices=TOKENS,
     )
 
