@@ -95,6 +95,15 @@ def hand_written(path: Path) -> str:
     return "" if start is None else "\n" + "".join(lines[start:])
 
 
+def emit(text: str, results: Path | None) -> None:
+    """Write ``text`` to the results file, keeping its hand-written notes, or print it."""
+    if results is None:
+        print(text)
+    else:
+        results.write_text(text + hand_written(results))
+        print(f"wrote {results}")
+
+
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
     """Spearman's rank correlation (average ranks for ties; NaN if either side is constant)."""
     return float(spearman_rows(np.asarray(x, np.float64), np.asarray(y, np.float64)[None])[0])

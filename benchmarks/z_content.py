@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 from conditioning import _header
 from conditioning_diagnosis import Features, chunked, z_parts
 
@@ -162,11 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append("")
     lines = ["# What z carries: τ or the latest cost events", "", *_header(command), *lines]
     text = "\n".join(lines) + "\n"
-    if args.results:
-        args.results.write_text(text + hand_written(args.results))
-        print(f"wrote {args.results}")
-    else:
-        print(text)
+    emit(text, args.results)
     return 0
 
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 from tau_behaviour import EVAL_SEED, MODES
 
 from costar_data.encoder import SafeTaskEncoder
@@ -149,11 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         f"caches in the run directories (the same episodes).", "", *lines, "",
         f"Cells with cost ≤ τ + η: own z {kept['own']} / {cells}, "
         f"clamped z {kept['clamped']} / {cells}.", ""])
-    if args.results:
-        args.results.write_text(text + hand_written(args.results))
-        print(f"wrote {args.results}")
-    else:
-        print(text)
+    emit(text, args.results)
     return 0
 
 

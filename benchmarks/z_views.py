@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 from conditioning import FIELDS, SWITCH, _header, stable_latency, stacked_episodes
 
 from costar_data.encoder import load
@@ -117,11 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     lines += [cells + "".join(f" {lat[s]} |" for s in labels)
               for cells, lat in zip(rows, latencies, strict=True)]
     text = "\n".join(lines) + "\n"
-    if args.results is None:
-        print(text)
-    else:
-        args.results.write_text(text + hand_written(args.results))
-        print(f"wrote {args.results}")
+    emit(text, args.results)
     return 0
 
 
