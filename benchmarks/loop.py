@@ -26,7 +26,11 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
   added): what those features cost the online loop;
 - ``costar-nocost``: the default with the ``invariant-tau-nocost`` layout (``costar-tau``'s with
   the window's cost zeroed first): what zeroing it costs;
+- ``costar-notau``: the default with the ``invariant-notau`` layout (τ zeroed first): what
+  zeroing τ costs;
 - ``mcrpo``: CRPO on (s, τ), no encoder, sync;
+- ``mcrpo-rate``: CRPO on (s, budget per step left), ``--threshold-input budget-rate``: what
+  that input costs;
 - ``mcup``: CUP on (s, τ), sync (its OmniSafe defaults do 40 passes of minibatch 64).
 
 Every run is a fresh subprocess (its own peak RSS, children included for async), variants take
@@ -74,7 +78,9 @@ VARIANTS = {
     "costar-wide": {"algo": "costar", "vector": "sync"},
     "costar-tau": {"algo": "costar", "vector": "sync"},
     "costar-nocost": {"algo": "costar", "vector": "sync"},
+    "costar-notau": {"algo": "costar", "vector": "sync"},
     "mcrpo": {"algo": "mcrpo", "vector": "sync"},
+    "mcrpo-rate": {"algo": "mcrpo", "vector": "sync", "threshold_input": "budget-rate"},
     "mcup": {"algo": "mcup", "vector": "sync"},
 }
 # Encoder architecture per variant (default EncoderConfig otherwise).
@@ -82,7 +88,8 @@ ENCODERS = {"costar-k32": {"window": 32}, "costar-2layer": {"layers": 2},
             "costar-paper": {"tokens": "paper"},
             "costar-wide": {"width": 64, "heads": 4, "ff_width": 128},
             "costar-tau": {"tokens": "invariant-tau"},
-            "costar-nocost": {"tokens": "invariant-tau-nocost"}}
+            "costar-nocost": {"tokens": "invariant-tau-nocost"},
+            "costar-notau": {"tokens": "invariant-notau"}}
 BUCKETS = ("env", "encoder", "policy", "buffers", "store", "update", "eval", "other")
 TARGET = 2500  # env-steps/s on PointGoal, issue #5
 
@@ -235,7 +242,9 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                              f"{'met' if ratio >= 0.8 else 'NOT met'}).")
     features = (("costar", "costar-paper", "the invariant token features", "the paper's tokens"),
                 ("costar-tau", "costar", "the Fourier features of τ", "the invariant tokens"),
-                ("costar-nocost", "costar-tau", "zeroing the cost", "the Fourier-τ tokens"))
+                ("costar-nocost", "costar-tau", "zeroing the cost", "the Fourier-τ tokens"),
+                ("costar-notau", "costar", "zeroing τ", "the invariant tokens"),
+                ("mcrpo-rate", "mcrpo", "the budget-rate input", "τ"))
     for env in ENVS:
         for variant, base, what, against in features:
             if {variant, base} <= set(results[env]):
