@@ -169,6 +169,21 @@ def _label(mode: str, mixture: float | None) -> str:
     return mode if mixture is None else f"{mode}, mixture of the last {mixture:.0%}"
 
 
+def cached_evaluation(cache: Path, epoch: int, episodes: int, mode: str,
+                      tasks: list[TaskSpec]) -> dict | None:
+    """What ``_evaluate`` saved in ``cache``, where it is of this checkpoint epoch, episodes
+    per task, mode's seeding and tasks (the same episodes would be played again), else None."""
+    if not cache.exists():
+        return None
+    saved = json.loads(cache.read_text())
+    # stochastic evaluations repeat only since their noise is seeded (EVAL_SEED)
+    seeded = mode == "deterministic" or saved.get("seed") == EVAL_SEED
+    per_episode = all("costs" in row for row in saved["rows"])  # for ρ's interval
+    same = (saved["epoch"] == epoch and saved["episodes"] == episodes and seeded and per_episode
+            and [r["task"] for r in saved["rows"]] == [t.id for t in tasks])
+    return saved if same else None
+
+
 def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | None,
               tasks: list[TaskSpec] | None = None) -> dict:
     """Evaluation in ``mode`` of the last policy, or with ``mixture`` of the uniform mixture of
@@ -185,14 +200,9 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | N
         name, episodes = name.replace("tau_eval", "train_eval"), args.train_episodes
     cache = run / name
     epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
-    if cache.exists():
-        saved = json.loads(cache.read_text())
-        # stochastic evaluations repeat only since their noise is seeded (EVAL_SEED)
-        seeded = mode == "deterministic" or saved.get("seed") == EVAL_SEED
-        per_episode = all("costs" in row for row in saved["rows"])  # for ρ's interval
-        if (saved["epoch"] == epoch and saved["episodes"] == episodes and seeded
-                and per_episode and [r["task"] for r in saved["rows"]] == [t.id for t in tasks]):
-            return saved
+    saved = cached_evaluation(cache, epoch, episodes, mode, tasks)
+    if saved is not None:
+        return saved
     play = (partial(evaluate_mixture, load_snapshots(run, mixture)) if mixture is not None
             else partial(evaluate_task, load_policy(run)))
     rows = []

@@ -20,7 +20,6 @@ played here.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -30,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 from _runs import emit
-from tau_behaviour import EVAL_SEED, MODES
+from tau_behaviour import EVAL_SEED, MODES, TAUS, cached_evaluation
 
 from costar_data.encoder import SafeTaskEncoder
 from costar_data.rl.evaluation.evaluate import evaluate_task
@@ -64,16 +63,14 @@ def training_tau_range(encoder: SafeTaskEncoder) -> tuple[float, float]:
 
 
 def cached(run: Path, mode: str, tau: float, episodes: int) -> tuple[float, float] | None:
-    """The own-z result ``tau_behaviour.py`` cached for the run's last policy (same env seeds
-    and noise, so the same episodes), or None."""
-    cache = run / MODES[mode]
-    if not cache.exists():
-        return None
-    saved = json.loads(cache.read_text())
-    epoch = load_checkpoint(run / CHECKPOINT_NAME)["epoch"]
-    if saved["epoch"] != epoch or saved["episodes"] != episodes or saved["seed"] != EVAL_SEED:
-        return None
-    row = next((r for r in saved["rows"] if r["threshold"] == tau), None)
+    """The own-z result ``tau_behaviour.py`` cached for the run's last policy on its τ grid
+    (same env seeds and noise, so the same episodes), or None."""
+    env = load_policy(run).config.env
+    grid = [TaskSpec(env, DEFAULT_SCHEDULE[env], t) for t in TAUS]
+    saved = cached_evaluation(run / MODES[mode], load_checkpoint(run / CHECKPOINT_NAME)["epoch"],
+                              episodes, mode, grid)
+    row = None if saved is None else next(
+        (r for r in saved["rows"] if r["threshold"] == tau), None)
     return None if row is None else (row["cost_mean"], row["return_mean"])
 
 
@@ -108,11 +105,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="processes, one evaluation (run, mode, τ, z) each at a time")
     p.add_argument("--results", type=Path, default=None, help="results file (default: stdout)")
     args = p.parse_args(argv)
+    eta = {}  # each run's η
     for run in args.runs:
-        if load_policy(run).encoder is None:
+        policy = load_policy(run)
+        if policy.encoder is None:
             print(f"{run}: not a COSTAR run (no encoder); expected --algo costar",
                   file=sys.stderr)
             return 2
+        eta[run] = policy.config.rl.distance
     jobs = [(run, mode, tau, clamp) for run in args.runs for mode in args.modes
             for tau in args.taus for clamp in (False, True)]
     played = {job: cached(job[0], job[1], job[2], args.episodes) for job in jobs if not job[3]}
@@ -127,11 +127,10 @@ def main(argv: list[str] | None = None) -> int:
              "return, clamped z | kept (own / clamped) |", "|---|---|---|---|---|---|---|---|"]
     kept = {"own": 0, "clamped": 0}
     for run in args.runs:
-        eta = load_policy(run).config.rl.distance
         for mode in args.modes:
             for tau in args.taus:
                 own, held = played[run, mode, tau, False], played[run, mode, tau, True]
-                within = [cost <= tau + eta for cost, _ in (own, held)]
+                within = [cost <= tau + eta[run] for cost, _ in (own, held)]
                 kept["own"] += within[0]
                 kept["clamped"] += within[1]
                 lines.append(f"| {run.name} | {mode} | {tau:g} | {own[0]:.1f} | {held[0]:.1f} | "

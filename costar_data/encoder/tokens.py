@@ -55,10 +55,10 @@ Layouts (``EncoderConfig.tokens``):
 * ``invariant-notau`` — ``invariant`` with τ set to zero before anything is derived, so z is a
   function of the transitions alone and cannot carry τ: pretrain it with ``recent-cost`` labels
   (the cost function alone) and give the policy τ, or the budget, beside z (``costar-finetune
-  --tau-input``). An encoder that reads τ from its token reads it as a class: at τ outside its
-  store's range z lands 18–33 in-range standard deviations away on PointGoal, past the policy
-  normaliser's clip (benchmarks/results/tau-extrapolation-encoders-PointGoal.md), and COSTAR
-  with the budget beside such a z breaks down at exactly those τ
+  --tau-input``). An ``invariant`` encoder reads τ from its token as a class: at τ ≤ 15 or ≥ 35
+  on PointGoal z's farthest dimension lies 19–38 in-range standard deviations away, past the
+  policy normaliser's clip (benchmarks/results/tau-extrapolation-encoders-PointGoal.md), and
+  COSTAR with the budget beside such a z breaks down at exactly those τ
   (tau-behaviour-saute-cost0.3-costar-PointGoal-4m.md). With this encoder instead, the same runs
   keep τ + η on 97–100 % of training and OOD pairs, earn above 0 at every τ and order cost by τ
   on 3 of 3 seeds sampling actions, 2 of 3 with the mean action, at a lower return (3.0–3.4

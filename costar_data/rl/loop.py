@@ -144,8 +144,8 @@ class LoopConfig:
                                          "units, (τ minus cost so far) times T / (T - t), so "
                                          "the OOD thresholds read as states training saw (a "
                                          "variant: with Sauté's reward and --overspent-cost "
-                                         "0.3 it learned sooner than the budget, return 8.3 "
-                                         "at 4M, and its cost was as flat in τ, "
+                                         "0.3, a return of 8.3 at 4M against the budget's 3, "
+                                         "3 seeds each, and cost as flat in τ, "
                                          "tau-behaviour-saute-rate-cost0.3-PointGoal-4m.md)",
                                   THRESHOLD_INPUTS)
     reward_shaping: str = option("none", "the reward the update learns from: none, the env's; "

@@ -60,6 +60,16 @@ def test_z_without_cost_events_still_reads_the_active_constraint(
 
 
 @pytest.mark.expensive
+def test_z_without_tau_still_reads_the_active_constraint(
+    multi_store: Path, heldout_multi_store: Path, tmp_path: Path
+) -> None:
+    # invariant-notau zeroes τ and its labels leave τ out: the layout is all z is asked for.
+    accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path, "invariant-notau",
+                                 "recent-cost")
+    assert accuracy >= 0.75  # 0.817 / 0.868 / 0.907 over pretraining seeds 0 / 1 / 2, by hand
+
+
+@pytest.mark.expensive
 def test_the_paper_variant_does_not(
     multi_store: Path, heldout_multi_store: Path, tmp_path: Path
 ) -> None:
