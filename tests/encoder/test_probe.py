@@ -36,37 +36,24 @@ def _heldout_accuracy(train: Path, heldout: Path, out: Path, tokens: str, labels
 
 
 @pytest.mark.expensive
-def test_z_reads_the_active_constraint_of_heldout_episodes(
-    multi_store: Path, heldout_multi_store: Path, tmp_path: Path
-) -> None:
-    # The defaults: recency pooling, labels by the window's last k/4 steps.
-    accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path, "invariant",
-                                 "recent")
-    # balanced, chance 0.5; 0.868 / 0.884 / 0.911 over pretraining seeds 0 / 1 / 2 (the mean
-    # pool with whole-window labels: 0.896 / 0.895 / 0.917)
-    assert accuracy >= 0.8
-
-
-@pytest.mark.expensive
-def test_z_without_cost_events_still_reads_the_active_constraint(
-    multi_store: Path, heldout_multi_store: Path, tmp_path: Path
-) -> None:
+@pytest.mark.parametrize(("tokens", "labels", "floor"), [
+    # The defaults: recency pooling, labels by the window's last k/4 steps. Balanced, chance
+    # 0.5; 0.868 / 0.884 / 0.911 over pretraining seeds 0 / 1 / 2 (the mean pool with
+    # whole-window labels: 0.896 / 0.895 / 0.917)
+    ("invariant", "recent", 0.8),
     # invariant-tau-nocost zeroes the window's cost: the layout must come from the lidar alone.
-    accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path,
-                                 "invariant-tau-nocost", "recent")
     # 0.783 / 0.952 / 0.910 over pretraining seeds 0 / 1 / 2, by hand, against 0.810 / 0.952 /
     # 0.917 for invariant-tau with its cost (the paper variant: 0.47)
-    assert accuracy >= 0.75
-
-
-@pytest.mark.expensive
-def test_z_without_tau_still_reads_the_active_constraint(
-    multi_store: Path, heldout_multi_store: Path, tmp_path: Path
-) -> None:
+    ("invariant-tau-nocost", "recent", 0.75),
     # invariant-notau zeroes τ and its labels leave τ out: the layout is all z is asked for.
-    accuracy = _heldout_accuracy(multi_store, heldout_multi_store, tmp_path, "invariant-notau",
-                                 "recent-cost")
-    assert accuracy >= 0.75  # 0.817 / 0.868 / 0.907 over pretraining seeds 0 / 1 / 2, by hand
+    # 0.817 / 0.868 / 0.907 over pretraining seeds 0 / 1 / 2, by hand
+    ("invariant-notau", "recent-cost", 0.75),
+])
+def test_z_reads_the_active_constraint_of_heldout_episodes(
+    multi_store: Path, heldout_multi_store: Path, tmp_path: Path, tokens: str, labels: str,
+    floor: float
+) -> None:
+    assert _heldout_accuracy(multi_store, heldout_multi_store, tmp_path, tokens, labels) >= floor
 
 
 @pytest.mark.expensive
