@@ -21,7 +21,8 @@
    ``ours-2layer-recent`` and ``ours-tau`` (Fourier features of τ); ``ours-pool8`` (labels by
    the whole window), ``ours-pool16`` (half-life 16, the same labels), ``ours-pool16-recent``
    and ``ours-tau-pool8`` (``ours-tau``'s token with the default pooling and labels), and
-   ``ours-tau-nocost``, ``ours-tau-pool8`` with the window's cost zeroed (``invariant-tau-nocost``).
+   ``ours-tau-nocost``, ``ours-tau-pool8`` with the window's cost zeroed (``invariant-tau-nocost``),
+   and ``ours-notau``, ``ours`` with τ zeroed (``invariant-notau``, labels ``recent-cost``).
 3. Current-constraint probe: z of windows that lie wholly inside one constraint (full windows,
    ends every ``--stride`` steps), through ``SafeTaskEncoder.encode`` on raw stored fields; the
    label is the cost schedule's part of ``TaskSpec.constraint_at(t_last)`` (layout A/B, or the
@@ -106,7 +107,8 @@ VARIANTS = {"ours": [],
             "ours-pool8": [*INVARIANT, "--labels", "constraint"],
             "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16"],
             "ours-tau-pool8": ["--tokens", "invariant-tau"],
-            "ours-tau-nocost": ["--tokens", "invariant-tau-nocost"]}
+            "ours-tau-nocost": ["--tokens", "invariant-tau-nocost"],
+            "ours-notau": ["--tokens", "invariant-notau", "--labels", "recent-cost"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
                          "the last k/4 steps; 1 layer, width 32)",
                  "ours-mean": "ours, mean pool, labels by the whole window (the default until "
@@ -123,7 +125,9 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life
                  "ours-pool16-recent": "ours, half-life 16",
                  "ours-tau-pool8": "ours, plus Fourier features of τ in the token",
                  "ours-tau-nocost": "ours-tau-pool8 with the window's cost zeroed (z never "
-                                    "sees a cost event)"}
+                                    "sees a cost event)",
+                 "ours-notau": "ours with τ zeroed in the token and left out of the labels "
+                               "(z never sees τ)"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
