@@ -16,7 +16,8 @@ on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost 
 reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``);
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
-another env, τ), MCRPO given an uninformative z, and ``costar-held``, CRPO on (s, z held from the
+another env, τ), MCRPO given an uninformative z (``costar-saute-cost0.3-other-z``: that of
+``costar-saute-cost0.3``), and ``costar-held``, CRPO on (s, z held from the
 episode's first full window on), a z that knows the task but not the events after it), and a
 candidate, ``costar-moved``, CRPO on (s, z held and held anew where it moves farther than
 ``costar-finetune --z-hold-radius``, 2.0, or 2.5 in ``costar-moved-r2.5``: it follows a switch
@@ -125,6 +126,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
+           # costar-saute-cost0.3 on another env's z: does the budget beside z need z's content?
+           "costar-saute-cost0.3-other-z": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                            "overspent_cost": 0.3, "z_source": "other-env"},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
            "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},
@@ -271,6 +275,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
                "costar-saute-cost0.3": "firebrick", "mcrpo-saute-rate-cost0.3": "navy",
+               "costar-saute-cost0.3-other-z": "salmon",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):
