@@ -283,6 +283,7 @@ class WindowContext:
             traced.prepare if traced else encoder.prepare)
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
+        self.num_envs = num_envs
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
         width = encoder.prepare(torch.zeros(1, token_dim(self.obs_dim, self.act_dim))).shape[-1]
         # prepared tokens (derived, normalised and embedded by the encoder, one transition at

@@ -38,7 +38,7 @@ class ZWindow(Protocol):
 
     k: int
     dim: int
-    tokens: np.ndarray
+    num_envs: int
 
     def begin(self, thresholds: np.ndarray) -> None: ...
 
@@ -60,8 +60,7 @@ class WindowView:
 
     def __init__(self, window: ZWindow) -> None:
         self.window = window
-        self.dim = window.dim
-        self.num_envs = int(window.tokens.shape[0])
+        self.k, self.dim, self.num_envs = window.k, window.dim, window.num_envs
 
     def begin(self, thresholds: np.ndarray) -> None:
         self.window.begin(thresholds)

@@ -21,7 +21,7 @@ from costar_data.rl.rollout.context import (
     ZTauContext,
     make_context,
 )
-from costar_data.rl.rollout.z_sources import HeldUntilMovedZ, HeldZ, OtherEnvZ
+from costar_data.rl.rollout.z_sources import Z_SOURCES, HeldUntilMovedZ, HeldZ, OtherEnvZ
 
 OBS, ACT = 3, 2
 
@@ -215,6 +215,28 @@ def test_other_env_z_is_the_next_envs_z():
         assert not np.array_equal(z[:, 1], mine[:, 1])  # no env sees its own costs
     with pytest.raises(ValueError, match="at least 2 envs"):
         make_context(1, FakeEncoder(k), ContextOptions(z_source="other-env"))
+
+
+@pytest.mark.parametrize("source", [s for s in Z_SOURCES if s != "own"])
+def test_every_z_view_takes_the_budget_beside_it(source):
+    """--z-source with --tau-input --threshold-input budget: [the view's z, the budget left]
+    (the view built alone, stepped alike, gives the same z)."""
+    k, n = 4, 3
+    view = make_context(n, FakeEncoder(k), ContextOptions(z_source=source))
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(z_source=source, tau_input=True,
+                                                         threshold_input="budget"))
+    assert isinstance(ctx, ZTauContext) and ctx.dim == view.dim + 1 and ctx.num_envs == n
+    for c in (ctx, view):
+        c.begin(np.full(n, 25.0))
+    spent = np.zeros(n)
+    for t in range(2 * k):
+        step = _costs(n, t)
+        spent += step["cost"]
+        for c in (ctx, view):
+            c.observe(**step)
+        value = ctx.value().numpy()
+        np.testing.assert_array_equal(value[:, :-1], view.value().numpy())
+        np.testing.assert_allclose(value[:, -1], 25.0 - spent)
 
 
 def test_held_z_stops_moving_once_the_window_is_full_until_the_episode_ends():
