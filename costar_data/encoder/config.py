@@ -75,8 +75,9 @@ class EncoderConfig:
         "layout the lidar shows), 'invariant-notau' ('invariant' with tau zeroed, so z "
         "cannot carry tau and stays in range at thresholds training never had; pretrain it "
         "with --labels recent-cost; on PointGoal, with the budget beside z and Sauté's "
-        "reward, cost then followed tau on 3 of 3 seeds: "
-        "tau-behaviour-saute-cost0.3-costar-notau-PointGoal-4m.md) or 'paper' (raw concat)",
+        "reward, cost then followed tau on 3 of 3 seeds at 4M steps, 2 of 3 at 8M as the "
+        "return rose: tau-behaviour-saute-cost0.3-costar-notau-PointGoal-4m.md, -8m.md) or "
+        "'paper' (raw concat)",
         choices=TOKENS,
     )
 

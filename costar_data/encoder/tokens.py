@@ -62,7 +62,9 @@ Layouts (``EncoderConfig.tokens``):
   (tau-behaviour-saute-cost0.3-costar-PointGoal-4m.md). With this encoder instead, the same runs
   keep τ + η on 97–100 % of training and OOD pairs, earn above 0 at every τ and order cost by τ
   on 3 of 3 seeds sampling actions, 2 of 3 with the mean action, at a lower return (3.0–3.4
-  against 5.2–5.5; tau-behaviour-saute-cost0.3-costar-notau-PointGoal-4m.md). A variant.
+  against 5.2–5.5; tau-behaviour-saute-cost0.3-costar-notau-PointGoal-4m.md). Continued to
+  8M they earn 6.6 but order cost by τ on 2 of 3 seeds sampled, 1 of 3 with the mean action
+  (…-notau-PointGoal-8m.md). A variant.
 
 Observation indices are the environments' documented layouts (docs/ENVIRONMENTS.md,
 ``GoalEnv.obs_slices``); ``tests/encoder/test_tokens.py`` checks them against the real envs.
