@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
 from costar_data.encoder.data import open_store, store_sampler
@@ -361,8 +361,7 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
                 cells += ["-", "-"]
             cells.append(_top_confusion(picked))
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines) + "\n", args.results)
 
 
 
@@ -448,8 +447,7 @@ def cost(args: argparse.Namespace) -> None:
     lines += ["", f"{args.repeats} repeats of {args.chunk} steps (pretraining) / "
               f"{args.chunk * 5} steps (online) per variant, alternating; medians. "
               "Pretraining is slower when the ratio is below 1, the online call when above 1."]
-    COST.write_text("\n".join(lines) + "\n" + hand_written(COST))
-    print(f"wrote {COST}")
+    emit("\n".join(lines) + "\n", COST)
 
 
 def main() -> None:

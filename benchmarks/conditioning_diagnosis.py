@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 from conditioning import SWITCH, VARIANTS, _encoder, _header, _store, stable_latency
 
 from costar_data.encoder import SafeTaskEncoder, load
@@ -170,8 +170,7 @@ def main() -> None:
                              for v in values) for s in schedules]
         lines.append(f"| {encoder} | {name} | {_cell([v['accuracy'] for v in values], 3)} | "
                      + " | ".join(latency) + " |")
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines) + "\n", args.results)
 
 
 if __name__ == "__main__":

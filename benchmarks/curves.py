@@ -22,7 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from _runs import hand_written, progress
+from _runs import emit, progress
 from tau_behaviour import quarters
 
 SMOOTH = 5  # epochs in the plot's moving mean
@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
                  f"{q['violation']:.2f}" for q in quarters(log, args.epochs)]
         lines.append(f"| {run} | " + " | ".join(cells) + " |")
     lines += ["", f"![return and cost]({image.name})"]
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results} and {image}")
+    emit("\n".join(lines) + "\n", args.results)
+    print(f"wrote {image}")
     return 0
 
 

@@ -65,7 +65,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _runs import hand_written
+from _runs import emit
 
 RESULTS = Path(__file__).parent / "results" / "loop.md"
 ENVS = {"PointGoal": (44, 2), "SwimmerVelocity": (8, 2)}
@@ -293,7 +293,7 @@ def main() -> None:
                           f"env-steps/s", flush=True)
     report = _report(args, results, (load_before, os.getloadavg()[0]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report + hand_written(args.out))  # the notes written by hand stay
+    emit(report, args.out)  # the notes written by hand stay
     # every repeat's measurements, so runs can be pooled or re-read later
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
     print(report)

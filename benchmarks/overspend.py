@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from _runs import hand_written
+from _runs import emit
 from tau_behaviour import EVAL_SEED  # the same episodes as its deterministic view
 
 from costar_data.rl.evaluation.evaluate import evaluate_task
@@ -107,8 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"{m['at']:.0f} | {m['before']:.2f} | {m['after']:.2f} | "
                          f"{m['control']:.2f} |")
             print(lines[-1], flush=True)
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines) + "\n", args.results)
     return 0
 
 

@@ -54,8 +54,8 @@ from _runs import (
     CHECKPOINT,
     SAUTE_NEG,
     children_cpu,
+    emit,
     finished,
-    hand_written,
     pretrained_encoder,
     progress,
     run_cli,
@@ -526,7 +526,7 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             f"episode seeds, so not the same initial states). Runs and evaluations: "
             f"`{args.out}`; tables and plots: `{args.results / 'study'}`.", ""]
     path = args.results / "study.md"
-    path.write_text("\n".join(head + sections) + "\n" + hand_written(path))
+    emit("\n".join(head + sections) + "\n", path)
     return path
 
 
@@ -625,7 +625,7 @@ def main(argv: list[str] | None = None) -> int:
               f"command to go on", file=sys.stderr)
         return 130 if error.returncode == 130 else 1
     flags = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--report-only"]
-    print(f"wrote {_write(args, sections, shlex.join(['bash', 'benchmarks/study.sh', *flags]))}")
+    _write(args, sections, shlex.join(['bash', 'benchmarks/study.sh', *flags]))
     return 0
 
 

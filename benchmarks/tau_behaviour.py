@@ -69,8 +69,8 @@ from pathlib import Path
 import numpy as np
 from _runs import (
     SAUTE_NEG,
+    emit,
     finished,
-    hand_written,
     pretrained_encoder,
     progress,
     rho_interval,
@@ -422,7 +422,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
                  for q in training_quarters(run)]
         lines.append(f"| {algo} | {rule} | {seed} | " + " | ".join(cells) + " |")
     lines.append("")
-    out.write_text("\n".join(lines) + "\n" + hand_written(out))
+    emit("\n".join(lines) + "\n", out)
     return out
 
 
@@ -504,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
                             _evaluate(args, run, mode, mixture, own_tasks), distance)
     command = "python benchmarks/tau_behaviour.py " + " ".join(sys.argv[1:] if argv is None
                                                                else argv)
-    print(f"wrote {_write(args, summaries, runs, changed, command.strip(), labels, train)}")
+    _write(args, summaries, runs, changed, command.strip(), labels, train)
     return 0
 
 

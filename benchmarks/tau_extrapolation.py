@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 
 from costar_data.encoder import load as load_encoder
 from costar_data.encoder.model import SafeTaskEncoder
@@ -117,8 +117,7 @@ def write(args: argparse.Namespace, results: dict[str, dict], command: str) -> N
                   "| max σ | " + " | ".join(f"{row['sigma']:.1f}" for row in r["rows"]) + " |",
                   f"| cos +{NEIGHBOUR:g} | " + " | ".join(f"{row['cos']:.2f}" for row in r["rows"])
                   + " |", ""]
-    args.results.write_text("\n".join(lines) + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines), args.results)
 
 
 def main(argv: list[str] | None = None) -> int:

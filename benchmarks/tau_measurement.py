@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _runs import hand_written, spearman_rows
+from _runs import emit, spearman_rows
 from tau_behaviour import TARGET_RHO
 from tau_behaviour import TAUS as TAU_VALUES
 
@@ -104,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                            strict=True):
         cells = " | ".join(f"{pass_rate(value, n):.2f}" for n in args.episodes)
         lines.append(f"| {name} {value:.2f} | {cells} |")
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines) + "\n", args.results)
     return 0
 
 

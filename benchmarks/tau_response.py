@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _runs import hand_written
+from _runs import emit
 
 from costar_data.rl.policy import load_policy
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
@@ -84,8 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, key in (("|Δμ|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
             lines.append(f"| {run} | {r['input']} | {r['reward']} | {name} | "
                          + " | ".join(f"{v:.2f}" for v in r[key]) + " |")
-    args.results.write_text("\n".join(lines) + "\n" + hand_written(args.results))
-    print(f"wrote {args.results}")
+    emit("\n".join(lines) + "\n", args.results)
     return 0
 
 
