@@ -501,7 +501,7 @@ def _env_section(args: argparse.Namespace, root: Path, results: dict[str, list[d
             *_stores(args, root, runs)]
 
 
-def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
+def _write(args: argparse.Namespace, sections: list[str], command: str) -> None:
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     head = [f"# Study: COSTAR vs MCRPO vs MCUP, {args.steps:,} env steps per run", "",
             f"Command: `{command}`"
@@ -527,7 +527,6 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> Path:
             f"`{args.out}`; tables and plots: `{args.results / 'study'}`.", ""]
     path = args.results / "study.md"
     emit("\n".join(head + sections) + "\n", path)
-    return path
 
 
 # --- main -------------------------------------------------------------------------------------

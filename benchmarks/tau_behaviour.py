@@ -363,7 +363,7 @@ def _constraint_lines(args: argparse.Namespace, summaries: dict[Key, dict],
 
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
            changed: dict[tuple, str], command: str, labels: list[str],
-           train: dict[Key, dict]) -> Path:
+           train: dict[Key, dict]) -> None:
     distance = RLConfig().distance
     out = args.results or RESULTS / f"tau-behaviour-{args.env}.md"
     plot = out.with_suffix(".png")
@@ -423,7 +423,6 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         lines.append(f"| {algo} | {rule} | {seed} | " + " | ".join(cells) + " |")
     lines.append("")
     emit("\n".join(lines) + "\n", out)
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
