@@ -96,10 +96,12 @@ def hand_written(path: Path) -> str:
 
 
 def emit(text: str, results: Path | None) -> None:
-    """Write ``text`` to the results file, keeping its hand-written notes, or print it."""
+    """Write ``text`` to the results file (its folder made if missing), keeping its hand-written
+    notes, or print it."""
     if results is None:
         print(text)
     else:
+        results.parent.mkdir(parents=True, exist_ok=True)
         results.write_text(text + hand_written(results))
         print(f"wrote {results}")
 

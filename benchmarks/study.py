@@ -9,19 +9,22 @@
 
 Per env, under ``<out>/<env>/`` (``<out>`` defaults to ``runs/study-<steps/1000>k``, with
 ``-<tokens>`` for an ``--encoder-tokens`` variant and ``-saute<W>`` for ``--saute W``, so
-budgets, encoders and rewards never mix):
+budgets, suites, encoders and rewards never mix; ``-tau-span`` for ``--suite tau-span``):
 
 - ``offline/`` + ``encoder/``: the encoder's store, ``costar-collect --suite multi`` (four cost
   schedules × τ 20, 25: tasks that differ by cost function, as issue 10's conditioning stores)
-  and ``--suite train --seed 0`` (eight τ of the training range), ``--offline-episodes`` per
-  task, the env's scripted behaviour policy; ``costar-pretrain-encoder`` with its defaults
+  and the training suite (``--suite train --seed 0``: eight τ of the training range, or
+  ``--suite tau-span``: τ 5–45), ``--offline-episodes`` per task, the env's scripted behaviour
+  policy; ``costar-pretrain-encoder`` with its defaults
   (``--encoder-tokens``: another token layout, e.g. ``invariant-tau``, for a variant study).
 - ``<method>-s<seed>/``: one ``costar-finetune`` run per method and seed on the env's ``train``
-  suite, per-task constraint decisions (the default; with ``--saute W`` every method on the
-  budget left, τ − cost so far, and Sauté's reward with −0.05 per overspent step and W off per
-  unit of cost after it, COSTAR with the budget beside z), writing into ``stores/<run>/``: the
-  offline segments (hard links: a closed segment never changes) plus the run's own rollouts, so
-  the finetuned encoder trains on offline and online data and no run reads another's.
+  suite (``--suite tau-span``: τ 5, 12.5, 17.5, 32.5, 37.5, 45, where no one spending level is
+  within every task's τ), per-task constraint decisions (the default; with ``--saute W`` every
+  method on the budget left, τ − cost so far, and Sauté's reward with −0.05 per overspent step
+  and W off per unit of cost after it, COSTAR with the budget beside z), writing into
+  ``stores/<run>/``: the offline segments (hard links: a closed segment never changes) plus the
+  run's own rollouts, so the finetuned encoder trains on offline and online data and no run
+  reads another's.
 - ``eval/<name>/``: ``costar-eval`` on ``train-s<seed>`` (each seed's own training tasks),
   ``ood-threshold`` (τ 10, 15, 35, 40) and ``ood-cost`` (τ 30); ``random/<name>/`` the random
   policy's episodes on the same tasks, as many per task (``costar-collect --policy random``).
@@ -64,6 +67,7 @@ from _runs import (
 
 from costar_data.encoder.config import DEFAULT_TOKENS, TOKENS
 from costar_data.store import Store
+from costar_data.tasks import TAU_SPAN_THRESHOLDS, TRAIN_TAU_RANGE
 
 RESULTS = Path(__file__).parent / "results"
 METHODS = {  # costar-eval's names for them -> costar-finetune flags
@@ -82,6 +86,14 @@ ETA = 2.0  # η, passed to every run as --distance (costar-finetune's default)
 RANDOM = "random"
 CPU_LEDGER = "cpu_seconds.json"
 OFFLINE, EVAL, RANDOM_CPU = "offline store + encoder", "costar-eval", "random policy"  # ledger
+
+
+def _train_tasks(suite: str) -> str:
+    """The training suite's tasks in words, for the report."""
+    if suite == "tau-span":
+        return f"{len(TAU_SPAN_THRESHOLDS)} tau-span tasks, τ " + ", ".join(
+            f"{t:g}" for t in TAU_SPAN_THRESHOLDS)
+    return "8 train tasks, τ in [{:g}, {:g}]".format(*TRAIN_TAU_RANGE)
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -110,12 +122,13 @@ def _pretrain_flags(args: argparse.Namespace) -> tuple[str, ...]:
 
 def _encoder(args: argparse.Namespace, root: Path) -> Path:
     per_task = ["--episodes", str(args.offline_episodes), "--workers", "2"]
+    training = ["--suite", args.suite, "--seed", "0"]  # tau-span: fixed, the seed draws nothing
     env = ["--env", root.name]
     pretrain = _pretrain_flags(args)
     before = children_cpu()
     encoder = pretrained_encoder(root / "offline", root / "encoder",
                                  [[*env, "--suite", "multi", *per_task],
-                                  [*env, "--suite", "train", "--seed", "0", *per_task]],
+                                  [*env, *training, *per_task]],
                                  pretrain)
     _charge(root, OFFLINE, children_cpu() - before)
     return encoder
@@ -138,7 +151,8 @@ def _train(args: argparse.Namespace, root: Path, method: str, seed: int, encoder
         print(f"{run}: finished, skipped")
         return
     cmd = ["costar-finetune", *METHODS[method], "--env", root.name, "--steps", str(args.steps),
-           "--seed", str(seed), "--store", str(_run_store(root, run)), "--out", str(run),
+           "--seed", str(seed), "--suite", args.suite, "--store", str(_run_store(root, run)),
+           "--out", str(run),
            "--distance", str(ETA), "--eval-every", str(args.eval_every), "--no-progress"]
     if method.startswith("costar"):
         cmd += ["--encoder", str(encoder)]
@@ -297,8 +311,9 @@ def _load_seconds(store: Path, repeats: int = 3) -> tuple[str, int, float]:
 def _learning(args: argparse.Namespace, train: dict[str, list[dict]],
               runs: dict[str, list[Path]]) -> list[str]:
     lines = ["### Learning", "",
-             f"Mean evaluation return on the train tasks (each seed's own 8 tasks, "
-             f"{args.episodes} episodes per task, deterministic policy) against the random "
+             f"Mean evaluation return on each seed's own training tasks "
+             f"({_train_tasks(args.suite)}; {args.episodes} episodes per task, deterministic "
+             f"policy) against the random "
              f"policy on the same tasks and episode count. Slopes over the last third of each "
              f"run, per 100k env steps, ± standard error, all seeds' points together (rising / "
              f"falling: beyond 2 SE): the evaluation curve is `eval/return` in progress.csv "
@@ -334,7 +349,7 @@ def _constraints(train: dict[str, list[dict]], rows: dict[str, dict[str, list[di
     return [*lines, ""]
 
 
-def _comparisons(env: str, train: dict[str, list[dict]],
+def _comparisons(env: str, suite: str, train: dict[str, list[dict]],
                  rows: dict[str, dict[str, list[dict]]], copied: Path) -> list[str]:
     methods = [m for m in train if m != RANDOM]
     lines = ["### The paper's comparisons", "",
@@ -364,7 +379,7 @@ def _comparisons(env: str, train: dict[str, list[dict]],
             costs = [_mean([r for r in rows["ood-threshold"][m] if r["threshold"] == t],
                            "cost_mean") for t in taus]
             lines.append(f"| {m} | " + " | ".join(f"{c:.1f}" for c in costs) + " |")
-        lines += ["", *_tau_rho(methods, train, rows["ood-threshold"])]
+        lines += ["", *_tau_rho(suite, methods, train, rows["ood-threshold"])]
     lines.append("")
     figures = ((f"{env}-ood-cost/training_curves.png", "Fig. 2: training curve above, "
                 "evaluation curve below, mean ± std over seeds"),
@@ -379,12 +394,12 @@ def _comparisons(env: str, train: dict[str, list[dict]],
     return [*lines, ""]
 
 
-def _tau_rho(methods: list[str], train: dict[str, list[dict]],
+def _tau_rho(suite: str, methods: list[str], train: dict[str, list[dict]],
              ood: dict[str, list[dict]]) -> list[str]:
     """Per run, Spearman ρ between τ and mean episodic cost over the run's own train tasks and
     the OOD thresholds: issue #10's Fig. 4 test (ρ ≥ 0.8 per seed), on the study's runs."""
     lines = ["Does cost follow τ? Per run, Spearman ρ between τ and the mean episodic cost over "
-             "its 8 train tasks (τ in [20, 30]) and the 4 OOD thresholds (target ρ ≥ "
+             f"its {_train_tasks(suite)}, and the 4 OOD thresholds (target ρ ≥ "
              f"{RHO_TARGET}, per seed):", "",
              "| method | ρ per seed | seeds with ρ ≥ " + f"{RHO_TARGET} |", "|---|---|---|"]
     for m in methods:
@@ -497,7 +512,7 @@ def _env_section(args: argparse.Namespace, root: Path, results: dict[str, list[d
                if not finished(root / f"{m}-s{seed}", args.steps)]
     note = [f"Not finished, left out: {', '.join(missing)}.", ""] if missing else []
     return [f"## {root.name}", "", *note, *_learning(args, train, runs), *_constraints(train, rows),
-            *_comparisons(root.name, train, rows, copied), *_timing(root, runs),
+            *_comparisons(root.name, args.suite, train, rows, copied), *_timing(root, runs),
             *_stores(args, root, runs)]
 
 
@@ -510,7 +525,7 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> None:
             f"Python {platform.python_version()}.  ",
             f"Seeds {', '.join(map(str, args.seeds))}; methods: "
             + ", ".join(f"{m}{METHOD_NOTES.get(m, '')}" for m in args.methods)
-            + "; per-task constraint "
+            + f"; training suite `{args.suite}`; per-task constraint "
             f"decisions (`--constraint task`, the default), η = {ETA}"
             + (f"; every run on the budget left with Sauté's reward (`{shlex.join(SAUTE)} "
                f"--overspent-cost {args.saute:g}`, COSTAR also `--tau-input`)"
@@ -518,7 +533,7 @@ def _write(args: argparse.Namespace, sections: list[str], command: str) -> None:
             + ". Encoder: "
             "`costar-pretrain-encoder` with "
             + (shlex.join(_pretrain_flags(args)) or "its defaults")
-            + f" on `costar-collect --suite multi` + `--suite train --seed 0`, "
+            + f" on `costar-collect --suite multi` + `--suite {args.suite} --seed 0`, "
             f"{args.offline_episodes} episodes per task. Evaluation: `costar-eval` (mean "
             f"action), {args.episodes} episodes per task on train and OOD thresholds, "
             f"{4 * args.episodes} on OOD cost functions; the random policy: "
@@ -541,6 +556,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training seeds (default: 0 1 2)")
     p.add_argument("--envs", nargs="+", default=["PointGoal", "SwimmerVelocity"],
                    help="environment families (default: PointGoal SwimmerVelocity)")
+    p.add_argument("--suite", choices=("train", "tau-span"), default="train",
+                   help="the runs' training tasks: train (8 τ drawn from [20, 30] per seed) or "
+                        "tau-span (τ 5, 12.5, 17.5, 32.5, 37.5, 45: no one spending level is "
+                        "within every task's τ; with --saute 0.3 MCRPO's cost followed τ on 3 of 3 "
+                        "seeds at 4M and 6M steps, results/tau-behaviour-span-saute-cost0.3-PointGoal-6m.md); also the "
+                        "encoder's offline store; the default --out then ends in -tau-span "
+                        "(default: train)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
                    help="methods (costar: frozen encoder; costar-finetune: finetuned; "
                         "default: all four)")
@@ -566,8 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "4m.md, -8m.md); the default --out then ends in -saute<W> "
                         "(default: off, the env's reward and τ)")
     p.add_argument("--out", type=Path, default=None,
-                   help="runs root (default: runs/study-<steps/1000>k[-<encoder tokens>]"
-                        "[-saute<W>])")
+                   help="runs root (default: runs/study-<steps/1000>k[-tau-span]"
+                        "[-<encoder tokens>][-saute<W>])")
     p.add_argument("--results", type=Path, default=RESULTS,
                    help="where study.md and study/ (tables, plots) go (default: "
                         "benchmarks/results)")
@@ -604,7 +626,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"study: error: --saute {args.saute:g}: expected 0 or above (reward off per unit "
               f"of cost once overspent)", file=sys.stderr)
         return 2
-    variant = (f"-{args.encoder_tokens}" if args.encoder_tokens else "") + (
+    variant = (f"-{args.suite}" if args.suite != "train" else "") + (
+        f"-{args.encoder_tokens}" if args.encoder_tokens else "") + (
         f"-saute{args.saute:g}" if args.saute is not None else "")
     args.out = args.out or Path(f"runs/study-{args.steps // 1000}k{variant}")
     copied = args.results / "study"

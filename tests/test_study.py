@@ -51,3 +51,20 @@ def test_notau_study_pretrains_on_the_cost_function_and_gives_costar_tau(tmp_pat
     args = study.build_parser().parse_args(["--encoder-tokens", "invariant-notau"])
     assert study._pretrain_flags(args) == ("--tokens", "invariant-notau", "--labels",
                                            "recent-cost")
+
+
+def test_tau_span_study_trains_and_pretrains_on_the_tau_span_suite(tmp_path, monkeypatch):
+    for cfg in _configs(tmp_path, monkeypatch, "--suite", "tau-span").values():
+        assert cfg.suite == "tau-span"
+    collects = []
+    monkeypatch.setattr(study, "pretrained_encoder",
+                        lambda store, out, commands, flags: collects.extend(commands))
+    monkeypatch.setattr(study, "children_cpu", lambda: 0.0)
+    args = study.build_parser().parse_args(["--suite", "tau-span"])
+    study._encoder(args, tmp_path / "PointGoal")
+    assert [c[c.index("--suite") + 1] for c in collects] == ["multi", "tau-span"]
+    assert study.main(["--suite", "tau-span", "--report-only", "--envs", "PointGoal",
+                       "--results", str(tmp_path / "results"),
+                       "--out", str(tmp_path / "runs")]) == 0
+    report = (tmp_path / "results" / "study.md").read_text()
+    assert "training suite `tau-span`" in report and "`--suite tau-span --seed 0`" in report
