@@ -559,8 +559,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", choices=("train", "tau-span"), default="train",
                    help="the runs' training tasks: train (8 τ drawn from [20, 30] per seed) or "
                         "tau-span (τ 5, 12.5, 17.5, 32.5, 37.5, 45: no one spending level is "
-                        "within every task's τ; with --saute 0.3 MCRPO's cost followed τ on 3 of 3 "
-                        "seeds at 4M and 6M steps, results/tau-behaviour-span-saute-cost0.3-PointGoal-6m.md); also the "
+                        "within every task's τ; with --saute 0.3 MCRPO's cost followed τ on 3 "
+                        "of 3 seeds at 4M and 6M steps, "
+                        "results/tau-behaviour-span-saute-cost0.3-PointGoal-6m.md); also the "
                         "encoder's offline store; the default --out then ends in -tau-span "
                         "(default: train)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
