@@ -586,7 +586,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "COSTAR gets the budget beside z. With MCRPO on PointGoal 0.3 kept 92 "
                         "percent of pairs at 4M steps, 83 percent with the mean action this "
                         "study evaluates at 8M (results/tau-behaviour-saute-cost0.3-PointGoal-"
-                        "4m.md, -8m.md); the default --out then ends in -saute<W> "
+                        "4m.md, -8m.md); on SwimmerVelocity at 1M it kept 100 percent with "
+                        "cost following τ on 3 of 3 seeds (results/tau-behaviour-saute-cost0.3-"
+                        "SwimmerVelocity-1m.md); the default --out then ends in -saute<W> "
                         "(default: off, the env's reward and τ)")
     p.add_argument("--out", type=Path, default=None,
                    help="runs root (default: runs/study-<steps/1000>k[-tau-span]"
