@@ -219,6 +219,11 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | N
     return saved
 
 
+def _ratio(low: float, mid: float) -> float | None:
+    """cost(10) / cost(25); None where the policy spends nothing at τ = 25."""
+    return float(low / mid) if mid > 0 else None
+
+
 def _summary(saved: dict, distance: float) -> dict:
     rows = saved["rows"]
     tau = np.array([r["threshold"] for r in rows])
@@ -227,7 +232,7 @@ def _summary(saved: dict, distance: float) -> dict:
             "rho_interval": rho_interval(tau, [r["costs"] for r in rows]),
             "within": float(np.mean(cost <= tau + distance)),
             "kept": dict(zip(tau.tolist(), (cost <= tau + distance).tolist(), strict=True)),
-            "low_ratio": float(cost[TAUS.index(10.0)] / cost[TAUS.index(25.0)]),
+            "low_ratio": _ratio(cost[TAUS.index(10.0)], cost[TAUS.index(25.0)]),
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
@@ -351,7 +356,8 @@ def _constraint_lines(args: argparse.Namespace, summaries: dict[Key, dict],
             excess = np.concatenate([train[k]["excess"] for k in keys])
             ood = sum(summaries[k]["kept"][t] for k in keys for t in OOD_TAUS)
             ood_n = len(keys) * len(OOD_TAUS)
-            ratios = " / ".join(f"{summaries[k]['low_ratio']:.2f}" for k in keys)
+            ratios = " / ".join("–" if summaries[k]["low_ratio"] is None
+                                else f"{summaries[k]['low_ratio']:.2f}" for k in keys)
             lines.append(
                 f"| {mode} | {algo} | {rule} | {kept} / {tasks} | "
                 + " / ".join(str(train[k]["kept"]) for k in keys)

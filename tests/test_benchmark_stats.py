@@ -85,3 +85,26 @@ def test_constraint_table_counts_training_tasks_and_ood_thresholds():
     assert cells[6] == "5 / 8"  # OOD τ 10, 15, 35, 40: seed 0 keeps 3, seed 1 keeps 35 and 40
     assert cells[7] == f"{7 / 13:.0%}"
     assert cells[8] == "0.80 / 1.00"
+
+
+def test_a_policy_that_spends_nothing_at_tau_25_has_no_cost_ratio():
+    """cost(10) / cost(25) of a policy with no cost at τ = 25 is '–', not 'nan' (nor a
+    divide warning): a COSTAR Swimmer run spent 0.0 at every τ."""
+    import argparse
+    import warnings
+
+    from tau_behaviour import _constraint_lines, _summary, _train_summary
+
+    def rows(taus, costs):
+        return {"rows": [{"threshold": t, "cost_mean": c, "return_mean": 1.0, "costs": [c, c]}
+                         for t, c in zip(taus, costs, strict=True)]}
+
+    key = ("mcrpo", "task", 0, "deterministic")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        summaries = {key: _summary(rows(TAUS, [0.0] * 7), 2.0)}
+    train = {key: _train_summary(rows([20.0], [0.0]), 2.0)}
+    line = _constraint_lines(argparse.Namespace(train_episodes=50), summaries, train,
+                             ["deterministic"])[-1]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[8] == "–"
