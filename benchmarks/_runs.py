@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from costar_data.tasks import TRAIN_TAU_RANGE, suite
+
 # Sauté's reward on the budget input, with -0.05 for each overspent step (LoopConfig settings):
 # tau_behaviour.py's mcrpo-saute-* methods and study.py --saute
 SAUTE_NEG = {"threshold_input": "budget", "reward_shaping": "saute", "unsafe_reward": -0.05}
@@ -72,6 +74,15 @@ def finished(run: Path, steps: int) -> bool:
     return (run / CHECKPOINT).exists() and bool(log) and log["env_steps"][-1] >= steps
 
 
+def suite_taus(name: str, env: str) -> str:
+    """A training suite's τ in words, for the reports: ``8 τ ~ U[20, 30]`` for ``train`` (drawn
+    per seed), the thresholds themselves for a fixed suite."""
+    tasks = suite(name, env)
+    if name == "train":
+        return "{} τ ~ U[{:g}, {:g}]".format(len(tasks), *TRAIN_TAU_RANGE)
+    return "τ " + ", ".join(f"{t.threshold:g}" for t in tasks)
+
+
 def pretrained_encoder(store: Path, out: Path, collections: list[list[str]],
                        pretrain: tuple[str, ...] = ()) -> Path:
     """``out/encoder.pt``, pretrained on ``store`` after collecting it (each entry of
@@ -93,6 +104,16 @@ def hand_written(path: Path) -> str:
     start = next((i for i, line in enumerate(lines)
                   if line.startswith("## ") and "(written by hand" in line), None)
     return "" if start is None else "\n" + "".join(lines[start:])
+
+
+def save_figure(fig, path: Path, dpi: int) -> None:
+    """Save a results plot beside its results file (the folder made if missing, as ``emit``
+    does for the text, which is written after it) and close the figure."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
 
 
 def emit(text: str, results: Path | None) -> None:

@@ -22,7 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from _runs import emit, progress
+from _runs import emit, progress, save_figure
 from tau_behaviour import quarters
 
 SMOOTH = 5  # epochs in the plot's moving mean
@@ -44,8 +44,7 @@ def plot(logs: dict[Path, dict[str, np.ndarray]], epochs: int, path: Path) -> No
         ax.set_title(f"{name}, moving mean of {SMOOTH} epochs")
     axes[0].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:

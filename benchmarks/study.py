@@ -63,11 +63,11 @@ from _runs import (
     progress,
     run_cli,
     spearman,
+    suite_taus,
 )
 
 from costar_data.encoder.config import DEFAULT_TOKENS, TOKENS
 from costar_data.store import Store
-from costar_data.tasks import TAU_SPAN_THRESHOLDS, TRAIN_TAU_RANGE
 
 RESULTS = Path(__file__).parent / "results"
 METHODS = {  # costar-eval's names for them -> costar-finetune flags
@@ -86,14 +86,6 @@ ETA = 2.0  # η, passed to every run as --distance (costar-finetune's default)
 RANDOM = "random"
 CPU_LEDGER = "cpu_seconds.json"
 OFFLINE, EVAL, RANDOM_CPU = "offline store + encoder", "costar-eval", "random policy"  # ledger
-
-
-def _train_tasks(suite: str) -> str:
-    """The training suite's tasks in words, for the report."""
-    if suite == "tau-span":
-        return f"{len(TAU_SPAN_THRESHOLDS)} tau-span tasks, τ " + ", ".join(
-            f"{t:g}" for t in TAU_SPAN_THRESHOLDS)
-    return "8 train tasks, τ in [{:g}, {:g}]".format(*TRAIN_TAU_RANGE)
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -308,12 +300,12 @@ def _load_seconds(store: Path, repeats: int = 3) -> tuple[str, int, float]:
 
 # --- the report -------------------------------------------------------------------------------
 
-def _learning(args: argparse.Namespace, train: dict[str, list[dict]],
+def _learning(args: argparse.Namespace, training: str, train: dict[str, list[dict]],
               runs: dict[str, list[Path]]) -> list[str]:
     lines = ["### Learning", "",
              f"Mean evaluation return on each seed's own training tasks "
-             f"({_train_tasks(args.suite)}; {args.episodes} episodes per task, deterministic "
-             f"policy) against the random "
+             f"(the `{args.suite}` suite, {training}; {args.episodes} episodes per task, "
+             f"deterministic policy) against the random "
              f"policy on the same tasks and episode count. Slopes over the last third of each "
              f"run, per 100k env steps, ± standard error, all seeds' points together (rising / "
              f"falling: beyond 2 SE): the evaluation curve is `eval/return` in progress.csv "
@@ -349,7 +341,7 @@ def _constraints(train: dict[str, list[dict]], rows: dict[str, dict[str, list[di
     return [*lines, ""]
 
 
-def _comparisons(env: str, suite: str, train: dict[str, list[dict]],
+def _comparisons(env: str, training: str, train: dict[str, list[dict]],
                  rows: dict[str, dict[str, list[dict]]], copied: Path) -> list[str]:
     methods = [m for m in train if m != RANDOM]
     lines = ["### The paper's comparisons", "",
@@ -379,7 +371,7 @@ def _comparisons(env: str, suite: str, train: dict[str, list[dict]],
             costs = [_mean([r for r in rows["ood-threshold"][m] if r["threshold"] == t],
                            "cost_mean") for t in taus]
             lines.append(f"| {m} | " + " | ".join(f"{c:.1f}" for c in costs) + " |")
-        lines += ["", *_tau_rho(suite, methods, train, rows["ood-threshold"])]
+        lines += ["", *_tau_rho(training, methods, train, rows["ood-threshold"])]
     lines.append("")
     figures = ((f"{env}-ood-cost/training_curves.png", "Fig. 2: training curve above, "
                 "evaluation curve below, mean ± std over seeds"),
@@ -394,12 +386,12 @@ def _comparisons(env: str, suite: str, train: dict[str, list[dict]],
     return [*lines, ""]
 
 
-def _tau_rho(suite: str, methods: list[str], train: dict[str, list[dict]],
+def _tau_rho(training: str, methods: list[str], train: dict[str, list[dict]],
              ood: dict[str, list[dict]]) -> list[str]:
     """Per run, Spearman ρ between τ and mean episodic cost over the run's own train tasks and
     the OOD thresholds: issue #10's Fig. 4 test (ρ ≥ 0.8 per seed), on the study's runs."""
     lines = ["Does cost follow τ? Per run, Spearman ρ between τ and the mean episodic cost over "
-             f"its {_train_tasks(suite)}, and the 4 OOD thresholds (target ρ ≥ "
+             f"its training tasks ({training}) and the 4 OOD thresholds (target ρ ≥ "
              f"{RHO_TARGET}, per seed):", "",
              "| method | ρ per seed | seeds with ρ ≥ " + f"{RHO_TARGET} |", "|---|---|---|"]
     for m in methods:
@@ -511,8 +503,10 @@ def _env_section(args: argparse.Namespace, root: Path, results: dict[str, list[d
     missing = [f"{m}-s{seed}" for m in args.methods for seed in args.seeds
                if not finished(root / f"{m}-s{seed}", args.steps)]
     note = [f"Not finished, left out: {', '.join(missing)}.", ""] if missing else []
-    return [f"## {root.name}", "", *note, *_learning(args, train, runs), *_constraints(train, rows),
-            *_comparisons(root.name, args.suite, train, rows, copied), *_timing(root, runs),
+    training = suite_taus(args.suite, root.name)
+    return [f"## {root.name}", "", *note, *_learning(args, training, train, runs),
+            *_constraints(train, rows),
+            *_comparisons(root.name, training, train, rows, copied), *_timing(root, runs),
             *_stores(args, root, runs)]
 
 

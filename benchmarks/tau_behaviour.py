@@ -74,7 +74,9 @@ from _runs import (
     pretrained_encoder,
     progress,
     rho_interval,
+    save_figure,
     spearman,
+    suite_taus,
 )
 
 from costar_data.rl.config import RLConfig
@@ -85,7 +87,6 @@ from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.tasks import (
     DEFAULT_SCHEDULE,
     SUITES,
-    TRAIN_TAU_RANGE,
     TaskSpec,
     resolve_tasks,
     suite,
@@ -302,16 +303,7 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
     axes[0].set_ylim(bottom=0)
     fig.suptitle(f"{env}: does cost follow τ? (one line per run)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _suite_text(args: argparse.Namespace) -> str:
-    """The training suite's τ, as the header states them."""
-    if args.suite == "train":
-        low, high = TRAIN_TAU_RANGE
-        return f"8 τ ~ U[{low:g}, {high:g}]"
-    return "τ " + ", ".join(f"{t.threshold:g}" for t in suite(args.suite, args.env))
+    save_figure(fig, path, dpi=120)
 
 
 def _changed_settings(saved_rl: dict, rule: RLConfig) -> str:
@@ -381,7 +373,8 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
         f"Command: `{command}`  ",
         f"Run: {now}; machine {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}  ",
-        f"Training: `costar-finetune` on the `{args.suite}` suite ({_suite_text(args)}), default "
+        f"Training: `costar-finetune` on the `{args.suite}` suite "
+        f"({suite_taus(args.suite, args.env)}), default "
         f"hyperparameters{_exceptions(changed)}; evaluation: {args.episodes} episodes per τ on "
         f"`{DEFAULT_SCHEDULE[args.env]}`, "
         + " and ".join(MODE_TEXT[m] for m in args.modes) + "."
