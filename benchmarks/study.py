@@ -286,10 +286,11 @@ def _store_bytes(store: Path, offline: Path) -> tuple[int, int]:
 
 
 def _load_seconds(store: Path, repeats: int = 3) -> tuple[str, int, float]:
-    """The store's task with the most episodes, the steps ``Store.load`` of it returns, and the
-    median wall seconds of that load (a fresh Store each time, the catalog already built)."""
+    """The store's task with the most episodes (ties: the first by name, so reports regenerate
+    alike), the steps ``Store.load`` of it returns, and the median wall seconds of that load (a
+    fresh Store each time, the catalog already built)."""
     tasks = Store(store).episodes().column("task").to_pylist()
-    task = max(set(tasks), key=tasks.count)
+    task = max(sorted(set(tasks)), key=tasks.count)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
