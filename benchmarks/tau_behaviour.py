@@ -13,7 +13,9 @@ return of about 13 in 1,000 steps); ``mcrpo-saute-cost0.1``: the same and
 ``mcrpo-saute-cost0.3``; ``mcrpo-saute-rate-cost0.3``: that, on the budget per step left,
 ``--threshold-input budget-rate``); ``costar``: CRPO
 on (s, z), frozen encoder; ``costar-saute-cost0.1``: CRPO on (s, z, τ − cost so far) with the
-reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``);
+reward of ``mcrpo-saute-cost0.1`` (of ``mcrpo-saute-cost0.3`` in ``costar-saute-cost0.3``;
+``mcup-saute-cost0.3`` and ``costar-finetune-saute-cost0.3``: CUP, and COSTAR finetuning its
+encoder online, in that form);
 ``costar-tau``: CRPO on (s, z, τ), ``costar-finetune --tau-input``; two controls that take
 one thing out of z, ``costar_data.rl.rollout.z_sources``: ``tau-other-z``, CRPO on (s, z of
 another env, τ), MCRPO given an uninformative z (``costar-saute-cost0.3-other-z``: that of
@@ -124,6 +126,11 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and of mcrpo-saute-cost0.3, the one MCRPO variant over 90 % at 4M
            "costar-saute-cost0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                     "overspent_cost": 0.3},
+           # the study's other two methods in that form: CUP, and COSTAR finetuning its encoder
+           "mcup-saute-cost0.3": {"algo": "mcup", **SAUTE_NEG, "overspent_cost": 0.3},
+           "costar-finetune-saute-cost0.3": {"algo": "costar", "encoder_mode": "finetune",
+                                             "tau_input": True, **SAUTE_NEG,
+                                             "overspent_cost": 0.3},
            # diagnostic controls (costar_data.rl.rollout.z_sources): MCRPO's τ beside an
            # uninformative z (another env's), and COSTAR on a z held after the first window
            "tau-other-z": {"algo": "costar", "tau_input": True, "z_source": "other-env"},
@@ -281,7 +288,8 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                "mcrpo-saute-neg": "tab:gray", "mcrpo-saute-cost0.1": "black", "costar": "tab:red",
                "mcrpo-saute-cost0.3": "dimgray", "costar-saute-cost0.1": "darkred",
                "costar-saute-cost0.3": "firebrick", "mcrpo-saute-rate-cost0.3": "navy",
-               "costar-saute-cost0.3-other-z": "salmon",
+               "costar-saute-cost0.3-other-z": "salmon", "mcup-saute-cost0.3": "darkgreen",
+               "costar-finetune-saute-cost0.3": "orangered",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
                "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
     for ax, mode in zip(axes, modes, strict=True):
@@ -413,11 +421,13 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
               "Training curves (progress.csv, sampled actions, the training tasks' τ), per "
               "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of "
               f"{len(suite(args.suite, args.env))} / "
-              "mean Lagrange multiplier (– under a switching rule).", "",
+              "mean Lagrange multiplier (– under a switching rule; tasks over τ + η: – where "
+              "the run logs no count, as CUP's).", "",
               "| method | constraint | seed | Q1 | Q2 | Q3 | Q4 |", "|---|---|---|---|---|---|---|"]
     for (algo, rule, seed), run in sorted(runs.items()):
-        cells = [f"{q['return']:.1f} / {q['cost']:.1f} / {q['tau']:.1f} / {q['violating']:.1f} / "
-                 + ("–" if np.isnan(q["lambda"]) else f"{q['lambda']:.1f}")
+        cells = [f"{q['return']:.1f} / {q['cost']:.1f} / {q['tau']:.1f} / "
+                 + " / ".join("–" if np.isnan(q[k]) else f"{q[k]:.1f}"
+                              for k in ("violating", "lambda"))
                  for q in training_quarters(run)]
         lines.append(f"| {algo} | {rule} | {seed} | " + " | ".join(cells) + " |")
     lines.append("")
