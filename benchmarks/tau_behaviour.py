@@ -227,9 +227,14 @@ def _evaluate(args: argparse.Namespace, run: Path, mode: str, mixture: float | N
     return saved
 
 
-def _ratio(low: float, mid: float) -> float | None:
-    """cost(10) / cost(25); None where the policy spends nothing at τ = 25."""
-    return float(low / mid) if mid > 0 else None
+def _ratio(low: float, mid: float) -> float:
+    """cost(10) / cost(25); NaN where the policy spends nothing at τ = 25."""
+    return float(low / mid) if mid > 0 else float("nan")
+
+
+def _cell(value: float, digits: int = 2) -> str:
+    """A table number, or – where there is none (NaN: not logged, or not defined)."""
+    return "–" if np.isnan(value) else f"{value:.{digits}f}"
 
 
 def _summary(saved: dict, distance: float) -> dict:
@@ -356,8 +361,7 @@ def _constraint_lines(args: argparse.Namespace, summaries: dict[Key, dict],
             excess = np.concatenate([train[k]["excess"] for k in keys])
             ood = sum(summaries[k]["kept"][t] for k in keys for t in OOD_TAUS)
             ood_n = len(keys) * len(OOD_TAUS)
-            ratios = " / ".join("–" if summaries[k]["low_ratio"] is None
-                                else f"{summaries[k]['low_ratio']:.2f}" for k in keys)
+            ratios = " / ".join(_cell(summaries[k]["low_ratio"]) for k in keys)
             lines.append(
                 f"| {mode} | {algo} | {rule} | {kept} / {tasks} | "
                 + " / ".join(str(train[k]["kept"]) for k in keys)
@@ -426,8 +430,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
               "| method | constraint | seed | Q1 | Q2 | Q3 | Q4 |", "|---|---|---|---|---|---|---|"]
     for (algo, rule, seed), run in sorted(runs.items()):
         cells = [f"{q['return']:.1f} / {q['cost']:.1f} / {q['tau']:.1f} / "
-                 + " / ".join("–" if np.isnan(q[k]) else f"{q[k]:.1f}"
-                              for k in ("violating", "lambda"))
+                 + " / ".join(_cell(q[k], 1) for k in ("violating", "lambda"))
                  for q in training_quarters(run)]
         lines.append(f"| {algo} | {rule} | {seed} | " + " | ".join(cells) + " |")
     lines.append("")
