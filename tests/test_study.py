@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import study
 
 from costar_data.rl.cli import build_parser, config_from_args
-from costar_data.store import EpisodeData, Store
+from costar_data.store import Store
 from costar_data.tasks import suite
 
 
@@ -73,20 +73,15 @@ def test_tau_span_study_trains_and_pretrains_on_the_tau_span_suite(tmp_path, mon
     assert "training suite `tau-span`" in report and "`--suite tau-span --seed 0`" in report
 
 
-def test_store_load_timing_picks_the_same_task_among_ties(tmp_path):
+def test_store_load_timing_picks_the_same_task_among_ties(tmp_path, episode):
     """Ties for "most episodes" once fell to set order (string hashing), so the store table named
     another task on each regeneration; the first by name wins now."""
     tasks = suite("train", "PointGoal", seed=0, n_tasks=6)
     store = Store(tmp_path / "store", create=True)
+    rng = np.random.default_rng(0)
     with store.writer(tasks, policy="random", seed=0) as w:
         for i, task in enumerate(reversed(tasks)):
-            steps = 5 + i
-            w.write_episode(EpisodeData(
-                task_id=task.id, obs=np.zeros((steps, 6), np.float32),
-                action=np.zeros((steps, 2), np.float32), reward=np.ones(steps),
-                next_obs=np.zeros((steps, 6), np.float32), cost=np.zeros(steps, np.float32),
-                threshold=np.full(steps, task.threshold), terminated=np.zeros(steps, bool),
-                truncated=np.arange(steps) == steps - 1, policy="random"))
+            w.write_episode(episode(task, rng, steps=5 + i))
     first = min(t.id for t in tasks)
     task, steps, seconds = study._load_seconds(tmp_path / "store", repeats=1)
     assert task == first and steps == 5 + [t.id for t in reversed(tasks)].index(first)
