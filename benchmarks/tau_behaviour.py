@@ -28,7 +28,9 @@ constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
 the same with PID-controlled multipliers; ``pooled``: one
-decision for all tasks, the ablation) and seed,
+decision for all tasks, the ablation; ``task-kl0.02``: per-task decisions with
+``RLConfig.target_kl`` 0.02, twice CRPO's trust region, a diagnostic of CUP's higher return) and
+seed,
 one ``costar-finetune`` run (``costar_data.rl.loop.train``) on the env's ``train`` suite (or
 ``--suite``), then
 evaluation episodes on the training schedule at τ ∈ {10, 15, 20, 25, 30, 35, 40}
@@ -100,7 +102,9 @@ TAUS = (10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
 RULES = {"task": RLConfig(), "cost-first": RLConfig(crpo_step="cost-first"),
          "lagrangian": RLConfig(crpo_step="lagrangian"),
          "pid-lagrangian": RLConfig(crpo_step="pid-lagrangian"),
-         "pooled": RLConfig(constraint="pooled")}
+         "pooled": RLConfig(constraint="pooled"),
+         # per-task decisions with twice the trust region: is CUP's higher return its step size?
+         "task-kl0.02": RLConfig(target_kl=0.02)}
 # name → the LoopConfig settings that make the method
 METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # MCRPO on the remaining budget τ − (cost so far) instead of τ (BudgetContext)
@@ -277,7 +281,7 @@ def training_quarters(run: Path) -> list[dict[str, float]]:
 
 
 LINESTYLES = {"task": "-", "cost-first": ":", "lagrangian": "-.", "pid-lagrangian": (0, (5, 1)),
-              "pooled": "--"}
+              "pooled": "--", "task-kl0.02": (0, (1, 1))}
 Key = tuple[str, str, int, str]  # method, constraint rule, seed, evaluation mode
 
 
