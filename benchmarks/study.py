@@ -408,6 +408,15 @@ def _tau_rho(training: str, methods: list[str], train: dict[str, list[dict]],
     return lines
 
 
+def _cpu_seconds(run: Path, ledger: dict[str, float]) -> tuple[float | None, bool]:
+    """A run's CPU seconds and whether its log has them: progress.csv's ``time/cpu`` summed
+    when every epoch has it, else the ledger's entry (None when neither has any)."""
+    cpu = progress(run).get("time/cpu")
+    if cpu is not None and not np.isnan(cpu).any():
+        return float(cpu.sum()), True
+    return ledger.get(run.name), False
+
+
 def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
     path = root / CPU_LEDGER
     ledger = json.loads(path.read_text()) if path.exists() else {}
@@ -415,23 +424,32 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
              "Per run, from progress.csv: wall hours of its epochs (env steps / logged "
              "env-steps/s; the checkpoint write after each epoch is outside it), the median "
              "env-steps/s of epochs without an evaluation-curve point, and how much longer an "
-             "epoch with one takes; from the driver's ledger (`cpu_seconds.json`): the CPU "
-             "hours of the `costar-finetune` processes (an epoch killed mid-way is not in "
-             "it).", "",
+             "epoch with one takes; the CPU hours of its `costar-finetune` processes: the sum "
+             "of progress.csv's `time/cpu` (each epoch's, every piece of a run trained in "
+             "pieces), or for runs logged before that column the driver's ledger "
+             "(`cpu_seconds.json`, charged when a process exits: a piece killed before then "
+             "is not in it, so those runs' CPU hours are a lower bound, marked ≥).", "",
              "| method | runs | wall h per run | CPU h per run | env-steps/s (no eval) | "
              "eval point, s | checkpoint MB |", "|---|---|---|---|---|---|---|"]
+    total, bound = 0.0, False
     for m, group in runs.items():
         epochs = [_epoch_seconds(r) for r in group]
         plain = np.concatenate([r[~e] for _, r, e in epochs])
         extra = [s[e].mean() - s[~e].mean() for s, _, e in epochs if e.any() and (~e).any()]
         hours = np.mean([s.sum() for s, _, _ in epochs]) / 3600
-        cpu = [ledger[r.name] / 3600 for r in group if r.name in ledger]
+        cpu = [_cpu_seconds(r, ledger) for r in group]
+        logged = all(logged for _, logged in cpu)
+        cpu_h = [s / 3600 for s, _ in cpu if s is not None]
+        total, bound = total + 3600 * sum(cpu_h), bound or not logged
         ckpt = np.mean([(r / CHECKPOINT).stat().st_size for r in group]) / 1e6
-        lines.append(f"| {m} | {len(group)} | {hours:.2f} | {_fmt(cpu, '.2f')} | "
+        lines.append(f"| {m} | {len(group)} | {hours:.2f} | "
+                     f"{'' if logged or not cpu_h else '≥ '}{_fmt(cpu_h, '.2f')} | "
                      f"{_fmt(plain, ',.0f', np.median)} | {_fmt(extra, '.1f')} | {ckpt:.2f} |")
-    rest = [f"{k} {ledger[k] / 3600:.2f}" for k in (OFFLINE, EVAL, RANDOM_CPU) if k in ledger]
+    others = [k for k in (OFFLINE, EVAL, RANDOM_CPU) if k in ledger]
+    rest = [f"{k} {ledger[k] / 3600:.2f}" for k in others]
+    total += sum(ledger[k] for k in others)
     lines += ["", f"Other CPU hours: {', '.join(rest) or 'none recorded'}; all together "
-              f"{sum(ledger.values()) / 3600:.2f}.", "", *_split(runs)]
+              f"{'≥ ' if bound else ''}{total / 3600:.2f}.", "", *_split(runs)]
     return [*lines, ""]
 
 

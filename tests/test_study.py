@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import csv
 import sys
 from pathlib import Path
 
@@ -13,6 +14,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import study
 
 from costar_data.rl.cli import build_parser, config_from_args
+from costar_data.rl.config import RLConfig
+from costar_data.rl.loop import LoopConfig, train
 from costar_data.store import Store
 from costar_data.tasks import suite
 
@@ -86,3 +89,34 @@ def test_store_load_timing_picks_the_same_task_among_ties(tmp_path, episode):
     task, steps, seconds = study._load_seconds(tmp_path / "store", repeats=1)
     assert task == first and steps == 5 + [t.id for t in reversed(tasks)].index(first)
     assert seconds > 0
+
+
+def test_cpu_hours_sum_every_piece_of_a_run_and_mark_a_ledger_bound(tmp_path):
+    """The driver's ledger is charged when a process exits, so a piece killed at a session's end
+    went missing (MCUP's 2M runs showed 0.21 CPU h against 0.98 wall h); the log's per-epoch
+    ``time/cpu`` sums every piece, and a run logged before that column is marked as a bound."""
+    run = tmp_path / "PointGoal" / "mcrpo-s0"
+    rl = RLConfig(steps_per_epoch=400, update_iters=1, batch_size=200, hidden_sizes=(16,))
+    base = {"store": str(tmp_path / "store"), "env": "PointGoal", "suite": "train", "envs": 2,
+            "out": str(run), "progress": False, "max_episode_steps": 100, "rl": rl,
+            "algo": "mcrpo"}
+    train(LoopConfig(**base, steps=400))
+    train(LoopConfig(**base, steps=800, resume=True))  # the second piece, a new process's worth
+    rows = list(csv.DictReader((run / "progress.csv").open()))
+    logged = [float(r["time/cpu"]) for r in rows]
+    assert len(logged) == 2 and min(logged) > 0
+    assert study._cpu_seconds(run, {}) == (pytest.approx(sum(logged)), True)
+    row = next(line for line in study._timing(run.parent, {"mcrpo": [run]})
+               if line.startswith("| mcrpo |"))
+    assert "≥" not in row
+
+    with (run / "progress.csv").open("w", newline="") as f:  # as written before the column
+        writer = csv.DictWriter(f, [k for k in rows[0] if k != "time/cpu"],
+                                extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    assert study._cpu_seconds(run, {"mcrpo-s0": 7.2e3}) == (7.2e3, False)
+    (run.parent / study.CPU_LEDGER).write_text('{"mcrpo-s0": 7200.0}')
+    row = next(line for line in study._timing(run.parent, {"mcrpo": [run]})
+               if line.startswith("| mcrpo |"))
+    assert "| ≥ 2.00 |" in row

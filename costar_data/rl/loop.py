@@ -397,6 +397,9 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
     row: dict[str, float | int | str] = {}
     ckpt_path = out / CHECKPOINT_NAME
     generation = start_epoch + 1
+    # the process's CPU seconds (every thread) since the previous row: a run trained in pieces
+    # sums its log, where a driver's tally misses a piece that was killed before it exited
+    cpu_mark = time.process_time()
     try:
         for epoch in range(start_epoch, total_epochs):
             started = time.perf_counter()
@@ -444,7 +447,9 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
                    **{f"charts/{k}": v for k, v in summary.items()},
                    "charts/episodes": len(rolled.finished),
                    "charts/steps_per_s": epoch_steps / elapsed,
-                   **update, **curve, **{f"time/{k}": v for k, v in spent.items()}}
+                   **update, **curve, **{f"time/{k}": v for k, v in spent.items()},
+                   "time/cpu": time.process_time() - cpu_mark}
+            cpu_mark = time.process_time()
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
             t0 = time.perf_counter()
