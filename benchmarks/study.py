@@ -438,7 +438,7 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
         extra = [s[e].mean() - s[~e].mean() for s, _, e in epochs if e.any() and (~e).any()]
         hours = np.mean([s.sum() for s, _, _ in epochs]) / 3600
         cpu = [_cpu_seconds(r, ledger) for r in group]
-        logged = all(logged for _, logged in cpu)
+        logged = all(in_log for _, in_log in cpu)
         cpu_h = [s / 3600 for s, _ in cpu if s is not None]
         total, bound = total + 3600 * sum(cpu_h), bound or not logged
         ckpt = np.mean([(r / CHECKPOINT).stat().st_size for r in group]) / 1e6
