@@ -269,10 +269,9 @@ def _trend(slope: float, se: float, n: int) -> str:
     return f"{slope:+.2f} ± {se:.2f} ({word}, {n} pts)"
 
 
-def _epoch_seconds(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _epoch_seconds(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each epoch's wall seconds (its env steps / logged env-steps/s), its env-steps/s, and
-    whether it ran an evaluation-curve point."""
-    log = progress(run)
+    whether it ran an evaluation-curve point, from a run's progress.csv."""
     steps = np.diff(np.concatenate([[0.0], log["env_steps"]]))
     evaluated = ~np.isnan(log.get("eval/return", np.full_like(steps, np.nan)))
     return steps / log["charts/steps_per_s"], log["charts/steps_per_s"], evaluated
@@ -408,13 +407,14 @@ def _tau_rho(training: str, methods: list[str], train: dict[str, list[dict]],
     return lines
 
 
-def _cpu_seconds(run: Path, ledger: dict[str, float]) -> tuple[float | None, bool]:
+def _cpu_seconds(log: dict[str, np.ndarray], run: str,
+                 ledger: dict[str, float]) -> tuple[float | None, bool]:
     """A run's CPU seconds and whether its log has them: progress.csv's ``time/cpu`` summed
-    when every epoch has it, else the ledger's entry (None when neither has any)."""
-    cpu = progress(run).get("time/cpu")
+    when every epoch has it, else the ledger's entry for ``run`` (None when neither has any)."""
+    cpu = log.get("time/cpu")
     if cpu is not None and not np.isnan(cpu).any():
         return float(cpu.sum()), True
-    return ledger.get(run.name), False
+    return ledger.get(run), False
 
 
 def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
@@ -431,16 +431,18 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
              "is not in it, so those runs' CPU hours are a lower bound, marked ≥).", "",
              "| method | runs | wall h per run | CPU h per run | env-steps/s (no eval) | "
              "eval point, s | checkpoint MB |", "|---|---|---|---|---|---|---|"]
+    logs = {m: [progress(r) for r in group] for m, group in runs.items()}
     total, bound = 0.0, False
     for m, group in runs.items():
-        epochs = [_epoch_seconds(r) for r in group]
+        epochs = [_epoch_seconds(log) for log in logs[m]]
         plain = np.concatenate([r[~e] for _, r, e in epochs])
         extra = [s[e].mean() - s[~e].mean() for s, _, e in epochs if e.any() and (~e).any()]
         hours = np.mean([s.sum() for s, _, _ in epochs]) / 3600
-        cpu = [_cpu_seconds(r, ledger) for r in group]
+        cpu = [_cpu_seconds(log, r.name, ledger) for log, r in zip(logs[m], group, strict=True)]
         logged = all(in_log for _, in_log in cpu)
-        cpu_h = [s / 3600 for s, _ in cpu if s is not None]
-        total, bound = total + 3600 * sum(cpu_h), bound or not logged
+        seconds = [s for s, _ in cpu if s is not None]
+        total, bound = total + sum(seconds), bound or not logged
+        cpu_h = [s / 3600 for s in seconds]
         ckpt = np.mean([(r / CHECKPOINT).stat().st_size for r in group]) / 1e6
         lines.append(f"| {m} | {len(group)} | {hours:.2f} | "
                      f"{'' if logged or not cpu_h else '≥ '}{_fmt(cpu_h, '.2f')} | "
@@ -449,7 +451,7 @@ def _timing(root: Path, runs: dict[str, list[Path]]) -> list[str]:
     rest = [f"{k} {ledger[k] / 3600:.2f}" for k in others]
     total += sum(ledger[k] for k in others)
     lines += ["", f"Other CPU hours: {', '.join(rest) or 'none recorded'}; all together "
-              f"{'≥ ' if bound else ''}{total / 3600:.2f}.", "", *_split(runs)]
+              f"{'≥ ' if bound else ''}{total / 3600:.2f}.", "", *_split(logs)]
     return [*lines, ""]
 
 
@@ -457,7 +459,7 @@ SPLIT = ("env", "encoder", "policy", "buffers", "store", "update", "finetune", "
          "checkpoint")
 
 
-def _split(runs: dict[str, list[Path]]) -> list[str]:
+def _split(logs: dict[str, list[dict[str, np.ndarray]]]) -> list[str]:
     """Share of the runs' epoch wall time in each of the loop's timers (``time/<part>`` columns
     of progress.csv; epochs logged before the loop wrote them are left out)."""
     lines = ["Share of the epochs' wall time per part, summed over a method's runs "
@@ -468,9 +470,8 @@ def _split(runs: dict[str, list[Path]]) -> list[str]:
              "writes; other = the rest.", "",
              "| method | epochs timed | " + " | ".join(SPLIT) + " | other |",
              "|---|---|" + "---|" * (len(SPLIT) + 1)]
-    for m, group in runs.items():
-        logs = [progress(r) for r in group]
-        timed = [(log, ~np.isnan(log["time/env"])) for log in logs if "time/env" in log]
+    for m, group in logs.items():
+        timed = [(log, ~np.isnan(log["time/env"])) for log in group if "time/env" in log]
         if not timed:
             lines.append(f"| {m} | 0 | " + " | ".join("-" * (len(SPLIT) + 1)) + " |")
             continue

@@ -105,7 +105,8 @@ def test_cpu_hours_sum_every_piece_of_a_run_and_mark_a_ledger_bound(tmp_path):
     rows = list(csv.DictReader((run / "progress.csv").open()))
     logged = [float(r["time/cpu"]) for r in rows]
     assert len(logged) == 2 and min(logged) > 0
-    assert study._cpu_seconds(run, {}) == (pytest.approx(sum(logged)), True)
+    assert study._cpu_seconds(study.progress(run), run.name, {}) == (
+        pytest.approx(sum(logged)), True)
     row = next(line for line in study._timing(run.parent, {"mcrpo": [run]})
                if line.startswith("| mcrpo |"))
     assert "≥" not in row
@@ -115,7 +116,8 @@ def test_cpu_hours_sum_every_piece_of_a_run_and_mark_a_ledger_bound(tmp_path):
                                 extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    assert study._cpu_seconds(run, {"mcrpo-s0": 7.2e3}) == (7.2e3, False)
+    assert study._cpu_seconds(study.progress(run), run.name,
+                              {"mcrpo-s0": 7.2e3}) == (7.2e3, False)
     (run.parent / study.CPU_LEDGER).write_text('{"mcrpo-s0": 7200.0}')
     row = next(line for line in study._timing(run.parent, {"mcrpo": [run]})
                if line.startswith("| mcrpo |"))

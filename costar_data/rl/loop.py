@@ -443,13 +443,14 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
                 timings[key] += spent[key]
             elapsed = time.perf_counter() - started
             summary = recent.summary()
+            cpu_now = time.process_time()
             row = {"epoch": generation, "env_steps": env_steps,
                    **{f"charts/{k}": v for k, v in summary.items()},
                    "charts/episodes": len(rolled.finished),
                    "charts/steps_per_s": epoch_steps / elapsed,
                    **update, **curve, **{f"time/{k}": v for k, v in spent.items()},
-                   "time/cpu": time.process_time() - cpu_mark}
-            cpu_mark = time.process_time()
+                   "time/cpu": cpu_now - cpu_mark}
+            cpu_mark = cpu_now
             log.write(row)
             bar.show(summary, epoch_steps / elapsed)
             t0 = time.perf_counter()
