@@ -430,7 +430,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
               "quarter of each run's epochs: mean return / cost / τ / tasks over τ + η of "
               f"{len(suite(args.suite, args.env))} / "
               "mean Lagrange multiplier (– under a switching rule; tasks over τ + η: – where "
-              "the run logs no count, as CUP's).", "",
+              "the run logs no count: CUP runs logged before it had one).", "",
               "| method | constraint | seed | Q1 | Q2 | Q3 | Q4 |", "|---|---|---|---|---|---|---|"]
     for (algo, rule, seed), run in sorted(runs.items()):
         cells = [f"{q['return']:.1f} / {q['cost']:.1f} / {q['tau']:.1f} / "

@@ -21,6 +21,7 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from costar_data.rl.algos.batch import Batch
+from costar_data.rl.algos.crpo import violating_tasks
 from costar_data.rl.algos.lagrange import Lagrange
 from costar_data.rl.algos.value_fit import clip_per_module, critic_losses, parameter_groups
 from costar_data.rl.config import RLConfig
@@ -137,6 +138,7 @@ class CUP:
             "charts/lagrange_multiplier": float(self.lagrange.values.mean()),
             "charts/lagrange_multiplier_max": float(self.lagrange.values.max()),
             "charts/cost_excess": mean_known(cost_excess),
+            "charts/violating_tasks": float(violating_tasks(cost_excess, cfg.distance).sum()),
             "charts/ppo_iters": float(ppo_iters),
             "charts/projection_iters": float(proj_iters),
             "charts/actor_lr": lr,

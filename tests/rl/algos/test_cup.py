@@ -55,6 +55,7 @@ def test_projection_lowers_cost_only_on_the_violating_task(small_ac, small_cfg, 
         after = [float(small_ac.actor(batch.x[r]).loc[:, 0].mean()) for r in rows]
     low, high = algo.lagrange.values
     assert high > 0.1 and low < 1e-3 and stats["charts/lagrange_multiplier_max"] == high
+    assert stats["charts/violating_tasks"] == 1.0  # the same count over τ + η as CRPO's
     assert after[1] - before[1] < after[0] - before[0] - 1e-3
 
 
