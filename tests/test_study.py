@@ -12,10 +12,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import study
+from tiny_runs import TINY_EPOCH, tiny_loop
 
 from costar_data.rl.cli import build_parser, config_from_args
-from costar_data.rl.config import RLConfig
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import train
 from costar_data.store import Store
 from costar_data.tasks import suite
 
@@ -96,12 +96,8 @@ def test_cpu_hours_sum_every_piece_of_a_run_and_mark_a_ledger_bound(tmp_path):
     went missing (MCUP's 2M runs showed 0.21 CPU h against 0.98 wall h); the log's per-epoch
     ``time/cpu`` sums every piece, and a run logged before that column is marked as a bound."""
     run = tmp_path / "PointGoal" / "mcrpo-s0"
-    rl = RLConfig(steps_per_epoch=400, update_iters=1, batch_size=200, hidden_sizes=(16,))
-    base = {"store": str(tmp_path / "store"), "env": "PointGoal", "suite": "train", "envs": 2,
-            "out": str(run), "progress": False, "max_episode_steps": 100, "rl": rl,
-            "algo": "mcrpo"}
-    train(LoopConfig(**base, steps=400))
-    train(LoopConfig(**base, steps=800, resume=True))  # the second piece, a new process's worth
+    train(tiny_loop(run.parent, run.name, steps=TINY_EPOCH))
+    train(tiny_loop(run.parent, run.name, resume=True))  # the second piece, a new process's worth
     rows = list(csv.DictReader((run / "progress.csv").open()))
     logged = [float(r["time/cpu"]) for r in rows]
     assert len(logged) == 2 and min(logged) > 0

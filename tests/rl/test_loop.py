@@ -10,34 +10,21 @@ import sys
 import numpy as np
 import pytest
 import torch
+from tiny_runs import TINY_EPOCH as EPOCH
+from tiny_runs import tiny_loop
 
 import costar_data.rl.loop as loop_module
 import costar_data.rl.rollout.runner as runner_module
 from costar_data.collect import Recipe, collect_all
 from costar_data.encoder import load
 from costar_data.rl.cli import main as finetune_main
-from costar_data.rl.config import RLConfig
 from costar_data.rl.finetune import EncoderFinetuner
-from costar_data.rl.loop import LoopConfig, config_from_dict, train
+from costar_data.rl.loop import config_from_dict, train
 from costar_data.rl.policy import load_policy
 from costar_data.rl.rollout.context import BudgetRateContext
 from costar_data.rl.run.checkpoint import RunCheckpointError, load_checkpoint
 from costar_data.store import Store
 from costar_data.store.verify import verify_store
-
-EPOCH = 400  # env steps per epoch: 2 envs × 200 steps = 2 episodes of 100 per env
-
-
-def _rl(**overrides) -> RLConfig:
-    return RLConfig(steps_per_epoch=EPOCH, update_iters=1, batch_size=200, hidden_sizes=(16,),
-                    cup_update_iters=1, cup_batch_size=200, **overrides)
-
-
-def _cfg(tmp_path, **overrides) -> LoopConfig:
-    base = {"store": str(tmp_path / "store"), "env": "PointGoal", "suite": "train",
-            "steps": 2 * EPOCH, "envs": 2, "out": str(tmp_path / "run"), "progress": False,
-            "max_episode_steps": 100, "rl": _rl()}
-    return LoopConfig(**(base | overrides))
 
 
 def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_path, monkeypatch):
@@ -48,7 +35,7 @@ def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_pat
         return loaded[-1]
 
     monkeypatch.setattr(loop_module, "load_encoder", spy)
-    result = train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path)))
+    result = train(tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path)))
 
     assert result.epochs == 2 and result.env_steps == 2 * EPOCH
     assert all(r.problem is None for r in verify_store(tmp_path / "store"))
@@ -88,7 +75,7 @@ def test_costar_frozen_run_writes_verified_tagged_segments(tmp_path, encoder_pat
 @pytest.mark.parametrize("algo,column", [("mcrpo", "charts/cost_step_fraction"),
                                          ("mcup", "charts/lagrange_multiplier")])
 def test_baselines_run_on_threshold_context(tmp_path, algo, column):
-    result = train(_cfg(tmp_path, algo=algo, env="SwimmerVelocity", steps=EPOCH))
+    result = train(tiny_loop(tmp_path, algo=algo, env="SwimmerVelocity", steps=EPOCH))
     assert column in result.last
     state = load_checkpoint(result.checkpoint)
     assert state["dims"]["context"] == 1
@@ -98,26 +85,26 @@ def test_baselines_run_on_threshold_context(tmp_path, algo, column):
 
 
 def test_costar_with_tau_input_acts_on_z_and_tau(tmp_path, encoder_path):
-    result = train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path), tau_input=True,
+    result = train(tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), tau_input=True,
                         steps=EPOCH))
     z_dim = load(encoder_path).config.z_dim
     assert load_checkpoint(result.checkpoint)["dims"]["context"] == z_dim + 1
     trained = load_policy(tmp_path / "run")  # evaluation rebuilds the same context
     assert trained.config.tau_input and trained.context(2).dim == z_dim + 1
     with pytest.raises(ValueError, match="tau_input"):
-        _cfg(tmp_path, algo="mcrpo", tau_input=True)
+        tiny_loop(tmp_path, algo="mcrpo", tau_input=True)
 
 
 def test_budget_input_trains_and_evaluates_on_the_budget(tmp_path, encoder_path):
-    train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget", steps=EPOCH))
+    train(tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", steps=EPOCH))
     trained = load_policy(tmp_path / "run")  # evaluation rebuilds the same context
     assert trained.config.threshold_input == "budget"
     assert type(trained.context(2)).__name__ == "BudgetContext"
     with pytest.raises(ValueError, match="add --tau-input to give it the budget beside z"):
-        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), threshold_input="budget")
+        tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), threshold_input="budget")
     with pytest.raises(ValueError,
                        match="threshold_input 'left': expected one of tau, budget, budget-rate"):
-        _cfg(tmp_path, algo="mcrpo", threshold_input="left")
+        tiny_loop(tmp_path, algo="mcrpo", threshold_input="left")
 
 
 def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monkeypatch):
@@ -125,7 +112,7 @@ def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monk
     reshape = runner_module.saute_reward
     monkeypatch.setattr(runner_module, "saute_reward",
                         lambda r, left, c, how: shaped.append(how) or reshape(r, left, c, how))
-    result = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget",
+    result = train(tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget",
                         reward_shaping="saute", unsafe_reward=-0.1, overspent_cost=0.5,
                         steps=EPOCH))
     assert result.env_steps >= EPOCH
@@ -139,46 +126,46 @@ def test_saute_reward_trains_on_the_budget_and_says_what_it_needs(tmp_path, monk
     assert (config_from_dict(old).reward_shaping, config_from_dict(old).overspent_cost) == (
         "none", 0.0)
     with pytest.raises(ValueError, match="saute: the reward then depends on the budget left"):
-        _cfg(tmp_path, algo="mcrpo", reward_shaping="saute")
-    rate = train(_cfg(tmp_path, algo="mcrpo", threshold_input="budget-rate",
+        tiny_loop(tmp_path, algo="mcrpo", reward_shaping="saute")
+    rate = train(tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget-rate",
                       reward_shaping="saute", steps=EPOCH, out=str(tmp_path / "rate")))
     assert rate.env_steps >= EPOCH  # Sauté's reward on the budget per step left
     context = load_policy(tmp_path / "rate").context(2)  # what costar-eval acts on
     assert isinstance(context, BudgetRateContext) and context.episode_steps == 100
     with pytest.raises(ValueError, match=r"unsafe_reward 1\.0: expected 0 or below"):
-        _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+        tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
              unsafe_reward=1.0)
     with pytest.raises(ValueError, match=r"overspent_cost -1\.0: expected 0 or above"):
-        _cfg(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+        tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
              overspent_cost=-1.0)
     with pytest.raises(ValueError, match="they shape Sauté's reward; add --reward-shaping saute"):
-        _cfg(tmp_path, algo="mcrpo", overspent_cost=1.0)
+        tiny_loop(tmp_path, algo="mcrpo", overspent_cost=1.0)
 
 
 @pytest.mark.parametrize("source", ["other-env", "held", "held-until-moved"])
 def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, encoder_path,
                                                                     source):
-    train(_cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
+    train(tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
                steps=EPOCH))
     trained = load_policy(tmp_path / "run")
     assert trained.config.z_source == source
     assert type(trained.context(2)).__name__ == {"other-env": "OtherEnvZ", "held": "HeldZ",
                                                "held-until-moved": "HeldUntilMovedZ"}[source]
     with pytest.raises(ValueError, match="only --algo costar"):
-        _cfg(tmp_path, algo="mcrpo", z_source=source)
+        tiny_loop(tmp_path, algo="mcrpo", z_source=source)
     with pytest.raises(ValueError, match="evaluation curve needs at least 2 envs"):
-        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="other-env",
+        tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_source="other-env",
              eval_tasks=1, eval_episodes=1)
     with pytest.raises(ValueError, match="held: needs --encoder-mode frozen"):
-        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source="held",
+        tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_source="held",
              encoder_mode="finetune")
     with pytest.raises(ValueError, match=r"z_hold_radius -1.0: expected a distance > 0"):
-        _cfg(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
+        tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_source=source,
              z_hold_radius=-1.0)
 
 
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):
-    cfg = _cfg(tmp_path, algo="costar", encoder=str(encoder_path), encoder_mode="finetune",
+    cfg = tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), encoder_mode="finetune",
                finetune_steps=3, finetune_groups=2, suite="multi")
     result = train(cfg)
     saved = tmp_path / "run" / "encoders" / "epoch_0001.pt"
@@ -196,31 +183,31 @@ def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):
 
 
 def test_refuses_to_overwrite_or_resume_mismatched(tmp_path):
-    train(_cfg(tmp_path, algo="mcrpo", steps=EPOCH))
+    train(tiny_loop(tmp_path, algo="mcrpo", steps=EPOCH))
     with pytest.raises(RunCheckpointError, match="--resume"):
-        train(_cfg(tmp_path, algo="mcrpo", steps=EPOCH))
+        train(tiny_loop(tmp_path, algo="mcrpo", steps=EPOCH))
     with pytest.raises(RunCheckpointError, match="algo"):
-        train(_cfg(tmp_path, algo="mcup", steps=2 * EPOCH, resume=True))
+        train(tiny_loop(tmp_path, algo="mcup", steps=2 * EPOCH, resume=True))
     with pytest.raises(RunCheckpointError, match="store"):
-        train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+        train(tiny_loop(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
                    store=str(tmp_path / "other-store")))
     # the same shapes, another meaning: a budget input on a run trained on τ
     with pytest.raises(RunCheckpointError, match="threshold_input='tau'"):
-        train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+        train(tiny_loop(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
                    threshold_input="budget"))
 
 
 def test_resume_accepts_the_same_store_spelled_another_way(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    train(_cfg(tmp_path, algo="mcrpo", steps=EPOCH, store="store"))  # relative
-    result = train(_cfg(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
+    train(tiny_loop(tmp_path, algo="mcrpo", steps=EPOCH, store="store"))  # relative
+    result = train(tiny_loop(tmp_path, algo="mcrpo", steps=2 * EPOCH, resume=True,
                         store=str(tmp_path / "store")))  # absolute: the same directory
     assert result.epochs == 2
 
 
 def test_costar_needs_an_encoder(tmp_path):
     with pytest.raises(ValueError, match="--encoder"):
-        _cfg(tmp_path, algo="costar")
+        tiny_loop(tmp_path, algo="costar")
 
 
 def test_cli_runs_and_reports_bad_input(tmp_path, capsys):
@@ -244,9 +231,9 @@ def test_console_script_help():
 def test_finetune_run_resumes_with_its_finetuned_encoder(tmp_path, encoder_path):
     base = {"algo": "costar", "encoder": str(encoder_path), "encoder_mode": "finetune",
             "finetune_steps": 2, "finetune_groups": 2, "suite": "multi"}
-    train(_cfg(tmp_path, steps=EPOCH, **base))
+    train(tiny_loop(tmp_path, steps=EPOCH, **base))
     tuned = load(tmp_path / "run" / "encoders" / "epoch_0001.pt")
-    result = train(_cfg(tmp_path, steps=2 * EPOCH, resume=True, **base))
+    result = train(tiny_loop(tmp_path, steps=2 * EPOCH, resume=True, **base))
     assert result.epochs == 2 and load_checkpoint(result.checkpoint)["epoch"] == 2
     episodes = Store(tmp_path / "store").episodes()
     second = episodes.filter(episodes.column("generation").to_numpy() == 2)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 import torch
+from tiny_runs import tiny_loop, tiny_rl
 
 from costar_data.encoder import load
 from costar_data.rl.cli import main as finetune_main
@@ -42,12 +43,10 @@ EPOCH = 600  # env steps per epoch: 3 envs × 200 steps = 2 episodes per env
 
 
 def _cfg(tmp_path: Path, name: str, **overrides: object) -> LoopConfig:
-    base = {"store": str(tmp_path / f"{name}-store"), "out": str(tmp_path / f"{name}-run"),
-            "algo": "mcrpo", "env": "PointGoal", "suite": "train", "steps": 2 * EPOCH,
-            "envs": 3, "progress": False, "max_episode_steps": EPISODE,
-            "rl": RLConfig(steps_per_epoch=EPOCH, update_iters=1, batch_size=200,
-                           hidden_sizes=(16,))}
-    return LoopConfig(**(base | overrides))
+    """A tiny run on 3 envs with its own store per name."""
+    base = {"store": str(tmp_path / f"{name}-store"), "steps": 2 * EPOCH, "envs": 3,
+            "max_episode_steps": EPISODE, "rl": tiny_rl(steps_per_epoch=EPOCH)}
+    return tiny_loop(tmp_path, f"{name}-run", **(base | overrides))
 
 
 def _tasks_by_generation(store_dir: Path) -> dict[int, Counter[str]]:
@@ -160,8 +159,7 @@ def test_killed_rollout_worker_stops_in_one_line_and_resume_completes(
         ray_cluster: LocalRay, tmp_path: Path) -> None:
     epoch = 5 * EPOCH  # 10 episodes per env: long enough to be killed in the middle
     cfg = _cfg(tmp_path, "ray", backend="ray", workers=2, steps=3 * epoch,
-               rl=RLConfig(steps_per_epoch=epoch, update_iters=1, batch_size=200,
-                           hidden_sizes=(16,)))
+               rl=tiny_rl(steps_per_epoch=epoch))
     out, store_dir = Path(cfg.out), Path(cfg.store)
     killed: dict[str, Path] = {}
     killer = threading.Thread(target=_kill_a_worker_in_epoch_two, args=(out, killed),

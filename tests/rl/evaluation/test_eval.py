@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 import torch
+from tiny_runs import TINY_EPOCH, tiny_loop
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder, save_checkpoint
-from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.cli import main as eval_main
 from costar_data.rl.evaluation.evaluate import evaluate_task
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import train
 from costar_data.rl.policy import load_policy
 from costar_data.rl.run.checkpoint import RunCheckpointError
 from costar_data.store import Store
@@ -28,10 +28,8 @@ def runs(tmp_path_factory):
                                                            ff_width=32, z_dim=4), 44, 2))
     out = {}
     for algo in ("costar", "mcrpo"):
-        cfg = LoopConfig(store=str(root / "store"), out=str(root / algo), algo=algo,
-                         encoder=str(encoder) if algo == "costar" else None, env="PointGoal",
-                         steps=400, envs=2, progress=False, max_episode_steps=50,
-                         rl=RLConfig(steps_per_epoch=400, update_iters=1, hidden_sizes=(16,)))
+        cfg = tiny_loop(root, algo, algo=algo, steps=TINY_EPOCH, max_episode_steps=50,
+                        encoder=str(encoder) if algo == "costar" else None)
         out[algo] = train(cfg).out
     out["encoder"] = encoder
     return out

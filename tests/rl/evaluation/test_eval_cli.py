@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 
 import pytest
+from tiny_runs import TINY_EPOCH, tiny_loop
 
-from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.cli import main
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import train
 from costar_data.tasks import suite
 
 EVAL = ["--episodes", "1", "--envs", "1", "--max-episode-steps", "20"]
@@ -21,10 +21,7 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval-cli")
     out = {}
     for seed in (0, 3):
-        cfg = LoopConfig(store=str(root / "store"), out=str(root / f"seed{seed}"), algo="mcrpo",
-                         env="PointGoal", seed=seed, steps=400, envs=2, progress=False,
-                         max_episode_steps=50,
-                         rl=RLConfig(steps_per_epoch=400, update_iters=1, hidden_sizes=(16,)))
+        cfg = tiny_loop(root, f"seed{seed}", seed=seed, steps=TINY_EPOCH, max_episode_steps=50)
         out[seed] = train(cfg).out
     return out
 

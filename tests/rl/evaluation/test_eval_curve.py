@@ -7,16 +7,16 @@ import math
 
 import numpy as np
 import torch
+from tiny_runs import TINY_EPOCH as EPOCH
+from tiny_runs import tiny_loop
 
 from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.curve import EVAL_COLUMNS, curve_tasks, evaluate_curve_point
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import train
 from costar_data.rl.networks import ActorCritic
 from costar_data.rl.rollout.vec_env import make_pinned_vector_env
 from costar_data.rl.run.checkpoint import load_checkpoint
 from costar_data.store import Store
-
-EPOCH = 400
 
 
 def test_pinned_envs_run_their_own_task_every_episode():
@@ -46,11 +46,8 @@ def test_curve_point_is_deterministic_and_leaves_the_normaliser_alone():
 
 
 def test_loop_logs_the_curve_every_eval_every_epochs_and_after_the_last(tmp_path):
-    cfg = LoopConfig(store=str(tmp_path / "store"), algo="mcrpo", env="SwimmerVelocity",
-                     steps=3 * EPOCH, envs=2, out=str(tmp_path / "run"), progress=False,
-                     max_episode_steps=100, eval_every=2, eval_tasks=2,
-                     rl=RLConfig(steps_per_epoch=EPOCH, update_iters=1, batch_size=200,
-                                 hidden_sizes=(16,)))
+    cfg = tiny_loop(tmp_path, env="SwimmerVelocity", steps=3 * EPOCH, eval_every=2,
+                    eval_tasks=2)
     result = train(cfg)
     with (tmp_path / "run" / "progress.csv").open() as f:
         rows = list(csv.DictReader(f))

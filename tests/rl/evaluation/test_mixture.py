@@ -8,30 +8,26 @@ import json
 
 import pytest
 import torch
+from tiny_runs import TINY_EPOCH as EPOCH_STEPS
+from tiny_runs import tiny_loop
 
-from costar_data.rl.config import RLConfig
 from costar_data.rl.evaluation.cli import main
 from costar_data.rl.evaluation.evaluate import (
     COMPONENT_SEED_STRIDE,
     evaluate_mixture,
     evaluate_task,
 )
-from costar_data.rl.loop import LoopConfig, train
+from costar_data.rl.loop import train
 from costar_data.rl.policy import load_policy, load_snapshots
 from costar_data.rl.run.checkpoint import SNAPSHOT_DIR, RunCheckpointError
 from costar_data.tasks import TaskSpec
 
-EPOCH_STEPS = 400
 TASK = TaskSpec("PointGoal", "A", 20.0)
 
 
-def _run(root, name: str, snapshot_every: int, steps: int = 3 * EPOCH_STEPS):
-    cfg = LoopConfig(store=str(root / "store"), out=str(root / name), algo="mcrpo",
-                     env="PointGoal", seed=0, steps=steps, envs=2, progress=False,
-                     max_episode_steps=50, eval_every=0, snapshot_every=snapshot_every,
-                     rl=RLConfig(steps_per_epoch=EPOCH_STEPS, update_iters=1,
-                                 hidden_sizes=(16,)))
-    return train(cfg).out
+def _run(root, name: str, snapshot_every: int, steps: int = 3 * EPOCH_STEPS, **overrides):
+    return train(tiny_loop(root, name, steps=steps, max_episode_steps=50, eval_every=0,
+                           snapshot_every=snapshot_every, **overrides)).out
 
 
 @pytest.fixture(scope="module")
@@ -117,10 +113,5 @@ def test_the_cli_reports_the_mixture(runs, tmp_path, capsys):
 
 def test_a_resumed_run_keeps_snapshotting(tmp_path):
     _run(tmp_path, "run", 1, steps=EPOCH_STEPS)
-    cfg = LoopConfig(store=str(tmp_path / "store"), out=str(tmp_path / "run"), algo="mcrpo",
-                     env="PointGoal", seed=0, steps=2 * EPOCH_STEPS, envs=2, progress=False,
-                     max_episode_steps=50, eval_every=0, snapshot_every=1, resume=True,
-                     rl=RLConfig(steps_per_epoch=EPOCH_STEPS, update_iters=1,
-                                 hidden_sizes=(16,)))
-    train(cfg)
+    _run(tmp_path, "run", 1, steps=2 * EPOCH_STEPS, resume=True)
     assert [p.epochs for p in load_snapshots(tmp_path / "run", 1.0)] == [1, 2]
