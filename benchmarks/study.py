@@ -30,10 +30,11 @@ budgets, suites, encoders and rewards never mix; ``-tau-span`` for ``--suite tau
   policy's episodes on the same tasks, as many per task (``costar-collect --policy random``).
 
 Everything resumes: the offline step is skipped once ``encoder.pt`` exists, a run is skipped
-when finished and otherwise continues from its checkpoint (``costar-finetune --resume``), an
-evaluation is redone only when a run changed, and the results file is written from what is on
-disk. ``--report-only`` trains and pretrains nothing (it still evaluates finished runs whose
-evaluation is missing or older than the run). Ctrl-C loses at most the epoch in progress: the
+when finished and otherwise continues from its checkpoint (``costar-finetune --resume``), each
+run is evaluated on its own, again only when it changed, and the evaluations are reported
+together, so a study that gains methods or seeds evaluates only the new runs; the results file
+is written from what is on disk. ``--report-only`` trains and pretrains nothing (it still
+evaluates finished runs whose evaluation is missing or older than the run). Ctrl-C loses at most the epoch in progress: the
 same command goes on from each run's last checkpoint.
 """
 
@@ -49,6 +50,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -67,6 +69,7 @@ from _runs import (
 )
 
 from costar_data.encoder.config import DEFAULT_TOKENS, TOKENS
+from costar_data.rl.evaluation.report import load_results, write_report
 from costar_data.store import Store
 
 RESULTS = Path(__file__).parent / "results"
@@ -174,22 +177,36 @@ def _evaluations(args: argparse.Namespace, root: Path) -> dict[str, tuple[list[P
     return {name: value for name, value in out.items() if value[0]}
 
 
+def _fresh(saved: Path, run: Path, episodes: int) -> bool:
+    """Whether ``saved`` (an eval.json) is of ``run`` alone at ``episodes`` per task, kept each
+    episode, and is newer than the run's checkpoint."""
+    if not saved.exists():
+        return False
+    data = json.loads(saved.read_text())
+    return (data["runs"] == [str(run)] and data["episodes"] == episodes
+            and all("returns" in row for row in data["per_run"])
+            and saved.stat().st_mtime > (run / CHECKPOINT).stat().st_mtime)
+
+
 def _evaluate(root: Path, name: str, runs: list[Path], flags: list[str]) -> dict:
-    """``costar-eval`` into ``<root>/eval/<name>``, unless its eval.json is of these runs and
-    newer than them."""
+    """``costar-eval`` of each run on its own into ``<root>/eval/<name>/runs/<run>``, unless
+    that is fresh, then all of them reported together in ``<root>/eval/<name>``: a study that
+    gains runs evaluates only those (an episode's env seeds do not depend on the other runs,
+    so this is the joint evaluation's result)."""
     out = root / "eval" / name
-    path = out / "eval.json"
     episodes = int(flags[flags.index("--episodes") + 1])
-    if path.exists():
-        saved = json.loads(path.read_text())
-        newest = max((r / CHECKPOINT).stat().st_mtime for r in runs)
-        if (saved["runs"] == [str(r) for r in runs] and saved["episodes"] == episodes
-                and path.stat().st_mtime > newest):
-            return saved
-    cpu = run_cli(["costar-eval", "--run", *map(str, runs), *flags, "--out", str(out)],
-                  quiet=True)
-    _charge(root, EVAL, cpu)
-    return json.loads(path.read_text())
+    for run in runs:
+        if not _fresh(out / "runs" / run.name / "eval.json", run, episodes):
+            _charge(root, EVAL, run_cli(["costar-eval", "--run", str(run), *flags, "--out",
+                                         str(out / "runs" / run.name)], quiet=True))
+    results, by_method = [], defaultdict(list)
+    for run in runs:
+        results += load_results(out / "runs" / run.name / "eval.json")
+        by_method[results[-1].method].append(run)
+    meta = json.loads((out / "runs" / runs[0].name / "eval.json").read_text())
+    meta = {k: v for k, v in meta.items() if k not in ("per_run", "pooled")}
+    write_report(out, results, dict(by_method), {**meta, "runs": [str(r) for r in runs]})
+    return json.loads((out / "eval.json").read_text())
 
 
 def _random(root: Path, name: str, saved: dict) -> list[dict]:

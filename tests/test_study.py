@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import sys
 from pathlib import Path
 
@@ -118,3 +119,28 @@ def test_cpu_hours_sum_every_piece_of_a_run_and_mark_a_ledger_bound(tmp_path):
     row = next(line for line in study._timing(run.parent, {"mcrpo": [run]})
                if line.startswith("| mcrpo |"))
     assert "| ≥ 2.00 |" in row
+
+
+def test_a_study_that_gains_a_run_evaluates_only_that_run(tmp_path, monkeypatch):
+    """Each run is evaluated on its own and the evaluations reported together, so a study trained
+    in pieces (one method a session) does not evaluate its finished runs again; the merged
+    report is what one costar-eval of all the runs gives."""
+    root = tmp_path / "PointGoal"
+    first, second = root / "mcrpo-s0", root / "mcup-s0"
+    train(tiny_loop(root, first.name, steps=TINY_EPOCH))
+    flags = ["--episodes", "2", "--envs", "2", "--max-episode-steps", "30"]
+    study._evaluate(root, "train-s0", [first], flags)
+    train(tiny_loop(root, second.name, algo="mcup", steps=TINY_EPOCH))
+    evaluated = []
+    real_run_cli = study.run_cli
+    monkeypatch.setattr(study, "run_cli", lambda cmd, quiet=False: evaluated.append(
+        cmd[cmd.index("--run") + 1]) or real_run_cli(cmd, quiet))
+    merged = study._evaluate(root, "train-s0", [first, second], flags)
+    assert evaluated == [str(second)]
+    assert merged["runs"] == [str(first), str(second)]
+    assert {r["method"] for r in merged["pooled"]} == {"mcrpo", "mcup"}
+    joint = tmp_path / "joint"
+    real_run_cli(["costar-eval", "--run", str(first), str(second), *flags, "--out", str(joint)],
+                 quiet=True)
+    assert merged["per_run"] == json.loads((joint / "eval.json").read_text())["per_run"]
+    assert (root / "eval" / "train-s0" / "training_curves.png").stat().st_size > 0

@@ -246,6 +246,17 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def load_results(path: Path) -> list[TaskResult]:
+    """The per-episode results an ``eval.json`` holds, so evaluations of runs made apart can be
+    reported together (``write_report`` of their concatenation)."""
+    rows = json.loads(path.read_text())["per_run"]
+    if any("returns" not in row for row in rows):
+        raise ValueError(f"{path}: per_run rows without 'returns' and 'costs' (written before "
+                         f"eval.json kept each episode): evaluate again")
+    return [TaskResult(row["method"], row["run"], row["task"], row["threshold"],
+                       row["returns"], row["costs"]) for row in rows]
+
+
 def write_report(out: Path, results: list[TaskResult], runs: dict[str, list[Path]],
                  meta: dict[str, object]) -> dict[str, Path]:
     """Write every output into ``out``; returns their paths by kind."""
@@ -254,7 +265,9 @@ def write_report(out: Path, results: list[TaskResult], runs: dict[str, list[Path
     merged = pooled(results)
     paths = {"json": out / "eval.json", "csv": out / "eval.csv", "table": out / "table.md",
              "training_plot": out / "training_curves.png"}
-    paths["json"].write_text(json.dumps({**meta, "per_run": per_run, "pooled": merged},
+    episodes = [{**row, "returns": r.returns, "costs": r.costs}
+                for row, r in zip(per_run, results, strict=True)]
+    paths["json"].write_text(json.dumps({**meta, "per_run": episodes, "pooled": merged},
                                         indent=2))
     with paths["csv"].open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(per_run[0]))
