@@ -12,6 +12,12 @@ policy), this sets the context to each τ of a grid and reports the mean distanc
 mean action from its value at τ = 25 and the cost critic's mean value. A saturated input
 would show |Δμ| levelling off beyond the training range; a linear one, |Δμ| growing with
 |τ − 25| at the in-range rate.
+
+A COSTAR run trained with ``--tau-input`` acts on [z, τ]: its states are those after a full
+window of its last rollout, with the z the encoder gives that window, and the report adds the
+mean |Δμ| when each state's z is swapped for another state's (τ at 25). That says which input
+the actor reads: a policy whose cost is flat in τ may be steering by z (which reads the recent
+cost) instead of by the budget.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ import numpy as np
 import torch
 from _runs import emit
 
-from costar_data.rl.policy import load_policy
+from costar_data.encoder.probe import encode_windows, full_windows, windows_ending_at
+from costar_data.rl.policy import TrainedPolicy, load_policy
 from costar_data.rl.run.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from costar_data.store import Store
 
@@ -34,32 +41,63 @@ TAUS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
 REFERENCE = 25.0
 
 
+def _states(policy: TrainedPolicy, segment: list[str], states: int, seed: int
+            ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``states`` observations of the run's last rollout and, for COSTAR, the z the policy acted
+    on there: the encoder's z of the k transitions before each (only states with a full
+    window, as after the first k − 1 steps of an episode)."""
+    store = Store(policy.config.store)
+    rng = np.random.default_rng(seed)
+    if policy.encoder is None:
+        obs = store.load(fields=["obs"], segments=segment)["obs"]
+        rows = rng.choice(len(obs), min(states, len(obs)), replace=False)
+        return torch.from_numpy(obs[rows]), None
+    k = policy.encoder.config.window
+    data = store.load(segments=segment)
+    raw, _, ends = full_windows(data, k)
+    order = np.lexsort((data["t"], data["episode"]))
+    ends = np.sort(rng.choice(ends, min(states, len(ends)), replace=False))
+    z = torch.from_numpy(encode_windows(policy.encoder, windows_ending_at(raw, ends, k)))
+    return torch.from_numpy(data["next_obs"][order][ends]), z
+
+
 def response(run: Path, states: int, seed: int,
              taus: tuple[float, ...] = TAUS) -> dict[str, Any]:
     """Mean |μ(s, τ) − μ(s, 25)|, mean V_c(s, τ) and mean V_r(s, τ) per τ of ``taus`` over
-    ``states`` observations of the run's last rollout."""
+    ``states`` observations of the run's last rollout; for COSTAR with τ beside z, also the
+    mean |Δμ| when each state's z is swapped for another state's (τ at 25), so the two inputs'
+    pull on the action compare."""
     policy = load_policy(run)
-    if policy.encoder is not None:
-        raise SystemExit(f"{run}: a COSTAR run; its context is z, not τ")
+    if policy.encoder is not None and not policy.config.tau_input:
+        raise SystemExit(f"{run}: a COSTAR run without --tau-input; its context is z alone")
     state = load_checkpoint(run / CHECKPOINT_NAME)
-    obs = Store(policy.config.store).load(fields=["obs"], segments=state["segments"][-1:])["obs"]
-    rows = np.random.default_rng(seed).choice(len(obs), min(states, len(obs)), replace=False)
-    obs_t = torch.from_numpy(obs[rows])
+    obs_t, z = _states(policy, state["segments"][-1:], states, seed)
+
+    def inputs(tau: float, z_rows: torch.Tensor | None = z) -> torch.Tensor:
+        context = torch.full((len(obs_t), 1), tau)
+        return policy.ac.inputs(obs_t, context if z_rows is None
+                                else torch.cat([z_rows, context], dim=-1))
+
     with torch.no_grad():
-        inputs = {t: policy.ac.inputs(obs_t, torch.full((len(rows), 1), t))
-                  for t in (*taus, REFERENCE)}
-        mean = {t: policy.ac.actor(x).mean for t, x in inputs.items()}
+        x = {t: inputs(t) for t in (*taus, REFERENCE)}
+        mean = {t: policy.ac.actor(v).mean for t, v in x.items()}
+        swapped = float("nan")
+        if z is not None:
+            other = z[torch.randperm(len(z), generator=torch.Generator().manual_seed(seed))]
+            swapped = float((policy.ac.actor(inputs(REFERENCE, other)).mean
+                             - mean[REFERENCE]).norm(dim=-1).mean())
         return {"shift": [float((mean[t] - mean[REFERENCE]).norm(dim=-1).mean()) for t in taus],
-                "cost_value": [float(policy.ac.cost_critic(inputs[t]).mean()) for t in taus],
-                "reward_value": [float(policy.ac.reward_critic(inputs[t]).mean())
-                                 for t in taus],
+                "cost_value": [float(policy.ac.cost_critic(x[t]).mean()) for t in taus],
+                "reward_value": [float(policy.ac.reward_critic(x[t]).mean()) for t in taus],
+                "z_swap": swapped, "method": policy.method,
                 "input": policy.config.threshold_input,
                 "reward": policy.config.reward_shaping}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=Path, nargs="+", required=True, help="MCRPO/MCUP run dirs")
+    p.add_argument("--runs", type=Path, nargs="+", required=True,
+                   help="run dirs: MCRPO/MCUP, or COSTAR trained with --tau-input")
     p.add_argument("--states", type=int, default=2000, help="observations per run")
     p.add_argument("--seed", type=int, default=0, help="seeds the choice of observations")
     p.add_argument("--taus", type=float, nargs="+", default=list(TAUS),
@@ -77,13 +115,16 @@ def main(argv: list[str] | None = None) -> int:
              "its last rollout; the context set to each τ (the budget context: its value at "
              "an episode's start).", "",
              f"Mean |μ(s, τ) − μ(s, {REFERENCE:g})| of the mean action, then the cost critic's "
-             "mean V_c(s, τ) and the reward critic's mean V_r(s, τ):", "",
-             f"| run | input | reward | value | {head} |", "|---|---|---|---|" + "---|" * len(taus)]
+             "mean V_c(s, τ) and the reward critic's mean V_r(s, τ); z swapped (COSTAR): mean "
+             "|Δμ| at τ = 25 when each state's z is another state's:", "",
+             f"| run | method | input | reward | value | {head} | z swapped |",
+             "|---|---|---|---|---|" + "---|" * (len(taus) + 1)]
     for run in args.runs:
         r = response(run, args.states, args.seed, taus)
         for name, key in (("|Δμ|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
-            lines.append(f"| {run} | {r['input']} | {r['reward']} | {name} | "
-                         + " | ".join(f"{v:.2f}" for v in r[key]) + " |")
+            swap = f"{r['z_swap']:.2f}" if key == "shift" and r["z_swap"] == r["z_swap"] else ""
+            lines.append(f"| {run} | {r['method']} | {r['input']} | {r['reward']} | {name} | "
+                         + " | ".join(f"{v:.2f}" for v in r[key]) + f" | {swap} |")
     emit("\n".join(lines) + "\n", args.results)
     return 0
 
