@@ -34,8 +34,8 @@ when finished and otherwise continues from its checkpoint (``costar-finetune --r
 run is evaluated on its own, again only when it changed, and the evaluations are reported
 together, so a study that gains methods or seeds evaluates only the new runs; the results file
 is written from what is on disk. ``--report-only`` trains and pretrains nothing (it still
-evaluates finished runs whose evaluation is missing or older than the run). Ctrl-C loses at most the epoch in progress: the
-same command goes on from each run's last checkpoint.
+evaluates finished runs whose evaluation is missing or older than the run). Ctrl-C loses at
+most the epoch in progress: the same command goes on from each run's last checkpoint.
 """
 
 from __future__ import annotations
