@@ -24,6 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from _runs import emit
+
 ROOT = Path(__file__).resolve().parent.parent
 CHILD = Path(__file__).resolve().parent / "_update_child.py"
 RESULTS = ROOT / "benchmarks" / "results" / "update.md"
@@ -83,10 +85,13 @@ def main() -> int:
         lines.append(f"| {algo} | {name} | {s:.2f} | {passes} | {per_step} | {rss:.0f} |")
     lines.append("")
     for algo in ("mcup", "mcrpo"):
+        ratios = [c["s"] / b["s"] for b, c in zip(runs[(algo, "base")], runs[(algo, "current")],
+                                                   strict=True)]
         lines.append(f"- {algo}: current / base time per update = "
-                     f"{medians[(algo, 'current')] / medians[(algo, 'base')]:.2f}")
-    RESULTS.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+                     f"{medians[(algo, 'current')] / medians[(algo, 'base')]:.2f} (ratio of the "
+                     f"medians); per repeat, side by side: median {statistics.median(ratios):.2f}"
+                     f" ({min(ratios):.2f}–{max(ratios):.2f})")
+    emit("\n".join(lines) + "\n", RESULTS)
     return 0
 
 

@@ -38,7 +38,7 @@ import torch
 from costar_data.rl.algos.batch import Batch
 from costar_data.rl.algos.lagrange import Lagrange, PIDLagrange
 from costar_data.rl.algos.natural_gradient import natural_gradient_step
-from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics
+from costar_data.rl.algos.value_fit import critic_optimizer, fit_critics, load_optimizer_state
 from costar_data.rl.config import RLConfig
 from costar_data.rl.episodes import mean_known
 from costar_data.rl.networks import ActorCritic, GaussianActor
@@ -158,6 +158,6 @@ class CRPO:
                 raise ValueError("CRPO state: no Lagrange multipliers (the checkpoint was trained "
                                  "with another crpo_step)")
             self.lagrange.load_state_dict(state["lagrange"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        load_optimizer_state(self.critic_opt, state["critic_opt"])
         self.generator.set_state(state["generator"])
         self.reward_samples, self.cost_samples = state["reward_samples"], state["cost_samples"]

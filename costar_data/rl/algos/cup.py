@@ -23,7 +23,12 @@ from torch.distributions import Normal, kl_divergence
 from costar_data.rl.algos.batch import Batch
 from costar_data.rl.algos.crpo import violating_tasks
 from costar_data.rl.algos.lagrange import Lagrange
-from costar_data.rl.algos.value_fit import clip_per_module, critic_losses, parameter_groups
+from costar_data.rl.algos.value_fit import (
+    clip_per_module,
+    critic_losses,
+    load_optimizer_state,
+    parameter_groups,
+)
 from costar_data.rl.config import RLConfig
 from costar_data.rl.episodes import mean_known
 from costar_data.rl.networks import ActorCritic, GaussianActor
@@ -52,12 +57,12 @@ class CUP:
         self.epoch = 0
         # One Adam for actor and critics (per-parameter state, so the same as OmniSafe's two):
         # a stage-1 minibatch is then one backward and one step; critics get the coupled L2
-        # penalty as weight decay, as ``value_fit.critic_optimizer`` does.
+        # penalty as weight decay and Adam is ``fused``, as ``value_fit.critic_optimizer`` does.
         self.optimizer = torch.optim.Adam([
             {"params": list(ac.actor.parameters()), "lr": cfg.actor_lr, "weight_decay": 0.0},
             {"params": [*ac.reward_critic.parameters(), *ac.cost_critic.parameters()],
              "lr": cfg.cup_critic_lr, "weight_decay": 2.0 * cfg.critic_norm_coef},
-        ], foreach=True)
+        ], fused=True)
         self._params = parameter_groups(ac.actor, ac.reward_critic, ac.cost_critic)
         self.lagrange = Lagrange(cfg.lagrangian_init, cfg.lambda_lr, cfg.lagrangian_upper_bound,
                                  num_tasks)
@@ -76,14 +81,19 @@ class CUP:
         clipped = ratio.clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip)
         return -torch.min(ratio * mb.adv_r, clipped * mb.adv_r).mean()
 
-    def _projection_loss(self, mb: Batch, ref: Normal) -> torch.Tensor:
+    def _weighted_cost_advantage(self, batch: Batch) -> torch.Tensor:
+        """``λ_task · (1 − γλ_GAE)/(1 − γ) · A_c`` per sample: fixed for the whole projection
+        stage, so it is computed once rather than in every minibatch step."""
         cfg = self.cfg
+        coef = (1.0 - cfg.gamma * cfg.lam) / (1.0 - cfg.gamma)
+        return batch.per_sample(self.lagrange.multiplier.detach()) * coef * batch.adv_c
+
+    def _projection_loss(self, mb: Batch, ref: Normal,
+                         weighted_adv_c: torch.Tensor) -> torch.Tensor:
         dist = self.ac.actor(mb.x)
         ratio = torch.exp(GaussianActor.log_prob(dist, mb.action) - mb.logp)
-        coef = (1.0 - cfg.gamma * cfg.lam) / (1.0 - cfg.gamma)
         kl = kl_divergence(dist, ref).sum(-1)
-        multiplier = mb.per_sample(self.lagrange.multiplier.detach())
-        return (multiplier * coef * ratio * mb.adv_c + kl).mean()
+        return (ratio * weighted_adv_c + kl).mean()
 
     def update(self, batch: Batch, cost_excess: np.ndarray) -> dict[str, float]:
         """One CUP epoch.
@@ -119,13 +129,16 @@ class CUP:
         with torch.no_grad():
             ref = self.ac.actor(batch.x)
             ref_loc, ref_scale = ref.loc.clone(), ref.scale.clone()
+        weighted_adv_c = self._weighted_cost_advantage(batch)
         proj_iters = 0
         for _ in range(cfg.cup_update_iters):
             proj_iters += 1
-            shuffled, (loc, scale) = batch.shuffled(self.generator, ref_loc, ref_scale)
+            shuffled, (loc, scale, weighted) = batch.shuffled(self.generator, ref_loc, ref_scale,
+                                                              weighted_adv_c)
             for start, stop in batch.spans(cfg.cup_batch_size):
                 mb_ref = Normal(loc[start:stop], scale[start:stop])
-                self._step(self._projection_loss(shuffled.view(start, stop), mb_ref))
+                self._step(self._projection_loss(shuffled.view(start, stop), mb_ref,
+                                                 weighted[start:stop]))
             with torch.no_grad():
                 kl_proj = float(joint_kl(Normal(ref_loc, ref_scale),
                                         self.ac.actor(batch.x)).item())
@@ -155,7 +168,7 @@ class CUP:
                 "generator": self.generator.get_state(), "epoch": self.epoch}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_optimizer_state(self.optimizer, state["optimizer"])
         self.lagrange.load_state_dict({"multiplier": state["lagrange"],
                                        "optimizer": state["lagrange_opt"]})
         self.generator.set_state(state["generator"])

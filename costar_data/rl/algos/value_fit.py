@@ -10,7 +10,10 @@ the loop's largest update cost, ``benchmarks/results/loop.md``):
   after the clip instead of before, which only matters when the clip binds (norm > 40, rare);
 - both critics share one Adam (its state is per parameter and the critics' parameters are
   disjoint, so this equals two optimisers), and the per-critic clip computes both norms in one
-  fused call and rescales only when a norm exceeds the limit.
+  fused call and rescales only when a norm exceeds the limit;
+- Adam is PyTorch's ``fused`` one: one kernel over all parameters instead of the ``foreach``
+  path's per-tensor loop on CPU (the step of both critics 0.6 ms to 0.2 ms at minibatch 128,
+  ``benchmarks/results/update.md``); same update rule, rounding aside.
 """
 
 from __future__ import annotations
@@ -26,8 +29,18 @@ def critic_optimizer(ac: ActorCritic, lr: float, norm_coef: float) -> torch.opti
     """Adam over both critics; ``norm_coef`` becomes ``weight_decay = 2·norm_coef``."""
     return torch.optim.Adam(
         [*ac.reward_critic.parameters(), *ac.cost_critic.parameters()], lr=lr,
-        weight_decay=2.0 * norm_coef, foreach=True,
+        weight_decay=2.0 * norm_coef, fused=True,
     )
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """``optimizer.load_state_dict(state)``, keeping the optimizer's own ``fused``/``foreach``
+    choice: torch takes them from the saved groups, which would turn a run resumed from a
+    checkpoint of an earlier version (``foreach``) back to the slower path."""
+    flags = [(group["fused"], group["foreach"]) for group in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for group, (fused, foreach) in zip(optimizer.param_groups, flags, strict=True):
+        group.update(fused=fused, foreach=foreach)
 
 
 def parameter_groups(*modules: nn.Module) -> tuple[list[nn.Parameter], ...]:

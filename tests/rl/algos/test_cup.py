@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 import torch
-from torch.distributions import Normal
+from torch.distributions import Normal, kl_divergence
 
 from costar_data.rl.algos.cup import CUP
 from costar_data.rl.algos.lagrange import Lagrange
@@ -136,12 +136,16 @@ def test_fused_stage_one_step_equals_separate_critic_and_actor_steps(small_ac, s
         actor_step(-torch.min(ratio * mb.adv_r, clipped * mb.adv_r).mean())
     with torch.no_grad():
         stage_one = ref.actor(batch.x)
-    projection = CUP(ref, cfg, total_epochs=4, num_tasks=2)  # for its loss only
-    projection.lagrange.multiplier.data.copy_(fused.lagrange.multiplier.data)
+    # OmniSafe's CUP projection loss, written out: λ_task · coef · ratio · A_c + KL to stage 1.
+    multiplier = fused.lagrange.multiplier.detach()
+    coef = (1.0 - cfg.gamma * cfg.lam) / (1.0 - cfg.gamma)
     shuffled, (loc, scale) = batch.shuffled(gen, stage_one.loc, stage_one.scale)
     for start, stop in batch.spans(cfg.cup_batch_size):
-        actor_step(projection._projection_loss(shuffled.view(start, stop),
-                                               Normal(loc[start:stop], scale[start:stop])))
+        mb = shuffled.view(start, stop)
+        dist = ref.actor(mb.x)
+        ratio = torch.exp(dist.log_prob(mb.action).sum(-1) - mb.logp)
+        kl = kl_divergence(dist, Normal(loc[start:stop], scale[start:stop])).sum(-1)
+        actor_step((multiplier[mb.task] * coef * ratio * mb.adv_c + kl).mean())
     for ours, theirs in ((small_ac.reward_critic, ref.reward_critic),
                          (small_ac.cost_critic, ref.cost_critic), (small_ac.actor, ref.actor)):
         for a, b in zip(ours.parameters(), theirs.parameters(), strict=True):

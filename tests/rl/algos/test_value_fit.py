@@ -11,6 +11,7 @@ from costar_data.rl.algos.value_fit import (
     clip_per_module,
     critic_optimizer,
     critic_step,
+    load_optimizer_state,
     parameter_groups,
 )
 
@@ -51,4 +52,24 @@ def test_weight_decay_equals_the_l2_loss_term(small_ac, make_batch):
         loss.backward()
         ref_opt.step()
     for a, b in zip(ours.parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_a_foreach_adam_state_resumes_on_the_fused_path(small_ac, make_batch):
+    # Checkpoints of earlier versions hold a ``foreach`` Adam's state; torch's own
+    # load_state_dict would take that flag over. Resumed, the run keeps ``fused`` and continues
+    # as the saved optimizer would have.
+    batch = make_batch(small_ac, n=128)
+    params = [*small_ac.reward_critic.parameters(), *small_ac.cost_critic.parameters()]
+    old = torch.optim.Adam(params, lr=1e-3, weight_decay=2e-3, foreach=True)
+    groups = parameter_groups(small_ac.reward_critic, small_ac.cost_critic)
+    critic_step(small_ac, old, batch.x, batch.target_r, batch.target_c, 40.0, groups)
+    resumed_ac = copy.deepcopy(small_ac)
+    resumed = critic_optimizer(resumed_ac, 1e-3, 1e-3)
+    load_optimizer_state(resumed, copy.deepcopy(old.state_dict()))  # as torch.load gives it
+    assert resumed.param_groups[0]["fused"] and not resumed.param_groups[0]["foreach"]
+    for ac, opt in ((small_ac, old), (resumed_ac, resumed)):
+        critic_step(ac, opt, batch.x, batch.target_r, batch.target_c, 40.0,
+                    parameter_groups(ac.reward_critic, ac.cost_critic))
+    for a, b in zip(small_ac.parameters(), resumed_ac.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
