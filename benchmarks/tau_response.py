@@ -94,6 +94,13 @@ def response(run: Path, states: int, seed: int,
                 "reward": policy.config.reward_shaping}
 
 
+def cost_value_range(result: dict[str, Any], taus: tuple[float, ...]) -> float:
+    """V_c at the grid's largest τ minus at its smallest: how much the cost critic expects
+    spending to grow with the budget."""
+    values = result["cost_value"]
+    return float(values[taus.index(max(taus))] - values[taus.index(min(taus))])
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=Path, nargs="+", required=True,
@@ -119,13 +126,23 @@ def main(argv: list[str] | None = None) -> int:
              "|Δμ| at τ = 25 when each state's z is another state's:", "",
              f"| run | method | input | reward | value | {head} | z swapped |",
              "|---|---|---|---|---|" + "---|" * (len(taus) + 1)]
+    summary = [
+        "", "Per run: the mean action's shift from τ = 25 to 10, the cost critic's range over "
+        f"the grid (V_c at τ = {max(taus):g} minus at τ = {min(taus):g}; near 0: a cost critic "
+        "blind to τ, which in the studies' CRPO runs went with cost that does not follow τ, "
+        "`results/tau-response-span-saute-cost0.3-study-PointGoal-6m.md`), and the z swap:",
+        "", "| run | method | \\|Δμ\\| 25 → 10 | V_c range | z swapped |", "|---|---|---|---|---|"]
     for run in args.runs:
         r = response(run, args.states, args.seed, taus)
-        for name, key in (("|Δμ|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
-            swap = f"{r['z_swap']:.2f}" if key == "shift" and r["z_swap"] == r["z_swap"] else ""
+        swap = f"{r['z_swap']:.2f}" if r["z_swap"] == r["z_swap"] else "–"
+        for name, key in (("\\|Δμ\\|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
             lines.append(f"| {run} | {r['method']} | {r['input']} | {r['reward']} | {name} | "
-                         + " | ".join(f"{v:.2f}" for v in r[key]) + f" | {swap} |")
-    emit("\n".join(lines) + "\n", args.results)
+                         + " | ".join(f"{v:.2f}" for v in r[key])
+                         + f" | {swap if key == 'shift' and swap != '–' else ''} |")
+        to_ten = f"{r['shift'][taus.index(10.0)]:.2f}" if 10.0 in taus else "–"
+        summary.append(f"| {run} | {r['method']} | {to_ten} | {cost_value_range(r, taus):.2f} "
+                       f"| {swap} |")
+    emit("\n".join(lines + summary) + "\n", args.results)
     return 0
 
 
