@@ -134,11 +134,12 @@ def main(argv: list[str] | None = None) -> int:
         "", "| run | method | \\|Δμ\\| 25 → 10 | V_c range | z swapped |", "|---|---|---|---|---|"]
     for run in args.runs:
         r = response(run, args.states, args.seed, taus)
-        swap = f"{r['z_swap']:.2f}" if r["z_swap"] == r["z_swap"] else "–"
+        has_z = r["z_swap"] == r["z_swap"]  # NaN without z
+        swap = f"{r['z_swap']:.2f}" if has_z else "–"
         for name, key in (("\\|Δμ\\|", "shift"), ("V_c", "cost_value"), ("V_r", "reward_value")):
             lines.append(f"| {run} | {r['method']} | {r['input']} | {r['reward']} | {name} | "
                          + " | ".join(f"{v:.2f}" for v in r[key])
-                         + f" | {swap if key == 'shift' and swap != '–' else ''} |")
+                         + f" | {swap if key == 'shift' and has_z else ''} |")
         to_ten = f"{r['shift'][taus.index(10.0)]:.2f}" if 10.0 in taus else "–"
         summary.append(f"| {run} | {r['method']} | {to_ten} | {cost_value_range(r, taus):.2f} "
                        f"| {swap} |")

@@ -12,7 +12,7 @@ the loop's largest update cost, ``benchmarks/results/loop.md``):
   disjoint, so this equals two optimisers), and the per-critic clip computes both norms in one
   fused call and rescales only when a norm exceeds the limit;
 - Adam is PyTorch's ``fused`` one: one kernel over all parameters instead of the ``foreach``
-  path's per-tensor loop on CPU (the step of both critics 0.6 ms to 0.2 ms at minibatch 128,
+  path's per-tensor loop on CPU (CRPO's update, mostly these critic steps, 0.64× the time,
   ``benchmarks/results/update.md``); same update rule, rounding aside.
 """
 
