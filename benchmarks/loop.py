@@ -2,6 +2,7 @@
 
     python benchmarks/loop.py            # full run, writes benchmarks/results/loop.md
     python benchmarks/loop.py --quick    # one short repeat, same table (smoke check)
+    python benchmarks/loop.py --variants costar --base 6d4b6ca   # and that commit's, in turn
 
 For PointGoal and SwimmerVelocity, in the same run, each variant trains one or more full epochs
 through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, logs, checkpoint):
@@ -142,9 +143,17 @@ def _steady(progress: Path, epoch_steps: int, eval_every: int) -> dict | None:
     return {"env_steps": epoch_steps * len(later), "wall": wall}
 
 
-def _run(spec: dict) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--worker", json.dumps(spec)],
-                         capture_output=True, text=True, check=False)
+ROOT = Path(__file__).resolve().parent.parent
+BASE = "@base"  # suffix of the variants run from the ``--base`` commit
+
+
+def _run(spec: dict, tree: Path = ROOT) -> dict:
+    """One run in a fresh subprocess, of the code in ``tree`` (this tree, or a worktree of
+    ``--base``)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, str(tree / "benchmarks" / "loop.py"), "--worker",
+                          json.dumps(spec)], capture_output=True, text=True, check=False,
+                         env=env, cwd=tree)
     if out.returncode != 0:
         raise RuntimeError(f"{spec['variant']} on {spec['env']} failed:\n{out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -177,6 +186,8 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
     steady = args.epochs > 1
     if set(args.variants) != set(VARIANTS):
         command += " --variants " + " ".join(args.variants)
+    if args.base:
+        command += f" --base {args.base}"
     lines = [
         "# Online loop throughput (costar-finetune)", "",
         f"Command: `{command}`  ",
@@ -216,8 +227,8 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
               + " | peak RSS MiB (+ workers) |",
               "|---" * (3 + len(rates) + len(BUCKETS)) + "|"]
     for env in ENVS:
-        base = results[env]["mcrpo"]
         for variant, runs in results[env].items():
+            base = results[env]["mcrpo" + (BASE if variant.endswith(BASE) else "")]
             mid = sorted(runs, key=_rate)[len(runs) // 2]
             split = [f"{100 * mid['timings'][b] / mid['wall']:.0f} %" for b in BUCKETS]
             rss = max(r["peak_rss_mib"] for r in runs)
@@ -252,6 +263,12 @@ def _report(args: argparse.Namespace, results: dict, load: tuple) -> str:
                 lines.append(f"- {env}: {what} cost {slower:+.1%} of the loop's env-steps/s "
                              f"against {against} (negative: faster; budget 10 %: "
                              f"{'met' if slower <= 0.1 else 'NOT met'}).")
+    for env in ENVS:
+        for variant in (v for v in results[env] if v + BASE in results[env]):
+            ratios = _ratios(results[env][variant], results[env][variant + BASE])
+            lines.append(f"- {env}: {variant} at {_fmt_ratio(ratios)}x the env-steps/s of "
+                         f"{args.base} (current / base, median (min–max) of the repeats' "
+                         "side-by-side ratios).")
     lines += ["", "`--z-lag 1` gains only where a second core is free while the envs step: "
               "compare the load averages above (a 1-min load of 2 or more on these 2 cores "
               "means the other core was busy)."]
@@ -267,6 +284,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="4,000-step epochs, 1 repeat")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
                         help="variants to run (mcrpo always runs: the ratios are to it)")
+    parser.add_argument("--base", help="git ref: also run every variant from that commit (a "
+                        "temporary git worktree), named <variant>@base, taking turns with the "
+                        "current tree's")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -276,21 +296,33 @@ def main() -> None:
     if args.quick:
         args.steps_per_epoch, args.repeats = 4_000, 1
     load_before = os.getloadavg()[0]
-    variants = [v for v in VARIANTS if v in args.variants or v == "mcrpo"]
+    chosen = [v for v in VARIANTS if v in args.variants or v == "mcrpo"]
+    variants = chosen + ([v + BASE for v in chosen] if args.base else [])
     results: dict[str, dict[str, list[dict]]] = {env: {v: [] for v in variants} for env in ENVS}
     with tempfile.TemporaryDirectory() as tmp:
-        for repeat in range(args.repeats):
-            for env in ENVS:
-                turn = repeat % len(variants)  # no variant always runs first or last
-                for variant in variants[turn:] + variants[:turn]:
-                    work = Path(tmp) / f"{env}-{variant}-{repeat}"
-                    spec = {"env": env, "variant": variant, "envs": args.envs,
-                            "steps": args.epochs * args.steps_per_epoch,
-                            "steps_per_epoch": args.steps_per_epoch, "work": str(work)}
-                    results[env][variant].append(_run(spec))
-                    last = results[env][variant][-1]
-                    print(f"{env:16s} {variant:13s} {last['env_steps'] / last['wall']:8,.0f} "
-                          f"env-steps/s", flush=True)
+        trees = {"": ROOT}
+        if args.base:
+            trees[BASE] = Path(tmp) / "base"
+            subprocess.run(["git", "worktree", "add", "-f", "--detach", str(trees[BASE]),
+                            args.base], cwd=ROOT, check=True, capture_output=True)
+        try:
+            for repeat in range(args.repeats):
+                for env in ENVS:
+                    turn = repeat % len(variants)  # no variant always runs first or last
+                    for name in variants[turn:] + variants[:turn]:
+                        variant = name.removesuffix(BASE)
+                        work = Path(tmp) / f"{env}-{name}-{repeat}"
+                        spec = {"env": env, "variant": variant, "envs": args.envs,
+                                "steps": args.epochs * args.steps_per_epoch,
+                                "steps_per_epoch": args.steps_per_epoch, "work": str(work)}
+                        results[env][name].append(_run(spec, trees[name[len(variant):]]))
+                        last = results[env][name][-1]
+                        print(f"{env:16s} {name:18s} "
+                              f"{last['env_steps'] / last['wall']:8,.0f} env-steps/s", flush=True)
+        finally:
+            if args.base:
+                subprocess.run(["git", "worktree", "remove", "--force", str(trees[BASE])],
+                               cwd=ROOT, check=False, capture_output=True)
     report = _report(args, results, (load_before, os.getloadavg()[0]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     emit(report, args.out)  # the notes written by hand stay

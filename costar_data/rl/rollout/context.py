@@ -14,15 +14,17 @@ budget``) puts the episode's remaining budget τ − (cost so far) where τ woul
 ``rollout.z_sources`` holds the diagnostic views of z (``--z-source``) that take one thing out
 of it.
 
-With ``lag=1`` the batched call runs on a second thread while the envs step: ``observe`` hands
-the new windows to that thread and takes the z of the windows one transition older, so the
-policy acts on z of each env's last k transitions up to the previous one, and the encoder is
-off the step's critical path (it overlaps the env step and the policy on a second core). A z
-computed for an episode that has since ended is never used: that env gets the empty-window z,
-as an episode's first steps do. A torch module encoder is called through TorchScript traces of
-its ``encode_prepared`` (:class:`TracedCalls`): eager PyTorch takes the GIL back between its
-~100 small ops, so a call on the second thread waited for the env step's Python and overlapped
-nothing, while a trace runs its ops in C++ without the GIL (and is faster alone).
+With ``lag=1`` the step's window update runs on another core while the envs step: ``observe``
+starts it on torch's inter-op thread pool (prepare the new transitions, shift the windows, the
+batched call: :func:`advance_windows`, one TorchScript trace started by ``torch.jit.fork``) and
+takes the z of the windows one transition older, so the policy acts on z of each env's last k
+transitions up to the previous one, and the encoder is off the step's critical path (it
+overlaps the env step and the policy on a second core). A z computed for an episode that has
+since ended is never used: that env gets the empty-window z, as an episode's first steps do.
+The update runs as a trace with no Python in it (:class:`TracedCalls`): eager PyTorch takes the
+GIL back between its ~100 small ops, so a call on a Python thread waited for the env step's
+Python and overlapped nothing; a trace on a Python thread still takes the GIL to start and to
+return, which slowed this thread's policy and env step (benchmarks/results/loop-fork.md).
 
 The loop drives either one the same way, per step::
 
@@ -37,11 +39,11 @@ and calls ``context.settle()`` when the rollout ends, before anything changes th
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -69,58 +71,125 @@ class Encoder(Protocol):
     def encode_prepared(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor: ...
 
 
-class TracedCalls:
-    """``module.encode_prepared`` and ``module.prepare`` as TorchScript traces.
+def advance_windows(encoder: Encoder, tokens: torch.Tensor, row: torch.Tensor,
+                    mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One step of every env's window: prepared ``tokens`` [N, k, ·] shifted one slot left,
+    the raw transition ``row`` [N, F] prepared into the last slot, and every slot where
+    ``mask`` [N, k] (the windows' mask after the step) is False zeroed, so a window cleared at
+    an episode end holds only padding; returns the new tokens and their z [N, z_dim]."""
+    new = encoder.prepare(row).unsqueeze(1)
+    tokens = torch.cat([tokens[:, 1:], new], dim=1) * mask.unsqueeze(-1)
+    return tokens, encoder.encode_prepared(tokens, mask)
 
-    ``encode_prepared`` gets one trace per (batch size, whether every window is full or empty):
-    the inference path branches on that (attention needs a key mask only for a partly padded
-    window), and a trace fixes the branch. ``prepare`` (one per batch size) derives the token
-    features with dozens of small ops, which a trace runs with less overhead per op. The
-    traces share the module's parameters and buffers, so in-place weight updates (finetuning,
-    a broadcast ``load_state_dict``) reach them."""
+
+def _full_or_empty(mask: torch.Tensor) -> bool:
+    """Whether every window is wholly real or wholly padding (attention needs no key mask)."""
+    return bool((mask.all(dim=1) | ~mask.any(dim=1)).all())
+
+
+class TracedCalls:
+    """``module.encode_prepared`` and :func:`advance_windows` of the module as TorchScript
+    traces.
+
+    Each gets one trace per (batch size, whether every window is full or empty): the inference
+    path branches on that (attention needs a key mask only for a partly padded window), and a
+    trace fixes the branch. A step's whole window update (deriving the new transition's token
+    features with dozens of small ops, the shift, the encoder call) is one trace, so it runs in
+    C++ without the GIL from start to end. The traces share the module's parameters and
+    buffers, so in-place weight updates (finetuning, a broadcast ``load_state_dict``) reach
+    them."""
 
     def __init__(self, module: nn.Module) -> None:
         self.module = module
-        self._traces: dict[tuple[object, ...], Callable[..., torch.Tensor]] = {}
+        self._traces: dict[tuple[object, ...], Callable[..., Any]] = {}
+        self._launchers: dict[tuple[object, ...], Callable[..., torch.Future]] = {}
 
     def __call__(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        full_or_empty = bool((mask.all(dim=1) | ~mask.any(dim=1)).all())
-        return self._run(("encode_prepared", int(tokens.shape[0]), full_or_empty),
-                         tokens, mask)
+        return self._run(("encode_prepared", int(tokens.shape[0]), _full_or_empty(mask)),
+                         self.module.encode_prepared, tokens, mask)
 
-    def prepare(self, raw: torch.Tensor) -> torch.Tensor:
-        return self._run(("prepare", int(raw.shape[0])), raw)
+    def advance(self, tokens: torch.Tensor, row: torch.Tensor,
+                mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._run(self._advance_key(tokens, mask),
+                         functools.partial(advance_windows, self.module), tokens, row, mask)
 
-    def _run(self, key: tuple[object, ...], *args: torch.Tensor) -> torch.Tensor:
+    def launch_advance(self, tokens: torch.Tensor, row: torch.Tensor,
+                       mask: torch.Tensor) -> torch.Future:
+        """:meth:`advance` started on torch's inter-op thread pool (``torch.jit.fork`` from a
+        scripted launcher): it runs there with no Python and no GIL at all, where a Python
+        worker thread needs the GIL to start and to return, and takes it from this thread's
+        step in the middle of its work. Runs here and now where TorchScript is gone."""
+        key = self._advance_key(tokens, mask)
+        launcher = self._launchers.get(key)
+        if launcher is None:
+            self.advance(tokens, row, mask)  # traces it (once per key)
+            launcher = self._launchers[key] = _launcher(self._traces[key])
+        with torch.no_grad():  # the forked task runs with this thread's grad mode
+            return launcher(tokens, row, mask)
+
+    @staticmethod
+    def _advance_key(tokens: torch.Tensor, mask: torch.Tensor) -> tuple[object, ...]:
+        return ("advance", int(tokens.shape[0]), _full_or_empty(mask))
+
+    def _run(self, key: tuple[object, ...], function: Callable[..., Any],
+             *args: torch.Tensor) -> Any:
         trace = self._traces.get(key)
         with torch.no_grad():
             if trace is None:
-                trace = self._traces[key] = self._trace(str(key[0]), args)
+                trace = self._traces[key] = self._trace(function, args)
             return trace(*args)
 
-    def _trace(self, method: str, args: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
-        """A trace of ``module.<method>`` for these inputs; the eager method where TorchScript
-        is gone (it is deprecated in torch 2.x: still there in the pinned 2.13, where it is
-        what makes ``lag=1`` pay)."""
+    def _trace(self, function: Callable[..., Any],
+               args: tuple[torch.Tensor, ...]) -> Callable[..., Any]:
+        """A trace of ``function`` (of the module) for these inputs; the function itself where
+        TorchScript is gone (it is deprecated in torch 2.x: still there in the pinned 2.13,
+        where it is what makes ``lag=1`` pay)."""
         try:
             with warnings.catch_warnings():  # branches are fixed per key, see above
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 warnings.simplefilter("ignore", DeprecationWarning)
-                return torch.jit.trace(_Method(self.module, method), args, check_trace=False)
+                return torch.jit.trace(_Traced(self.module, function), args, check_trace=False)
         except (AttributeError, NotImplementedError):
-            return getattr(self.module, method)
+            return function
 
 
-class _Method(nn.Module):
-    """One method of a module as a module's forward, for ``torch.jit.trace``."""
+class _Traced(nn.Module):
+    """A function of a module as a module's forward, for ``torch.jit.trace`` (which records
+    the parameters of the module it is given)."""
 
-    def __init__(self, module: nn.Module, method: str) -> None:
+    def __init__(self, module: nn.Module, function: Callable[..., Any]) -> None:
         super().__init__()
         self.module = module
-        self.method = method
+        self.function = function
 
-    def forward(self, *args: torch.Tensor) -> torch.Tensor:
-        return getattr(self.module, self.method)(*args)
+    def forward(self, *args: torch.Tensor) -> Any:
+        return self.function(*args)
+
+
+class _Fork(nn.Module):
+    """Starts ``function`` on the inter-op thread pool and returns its future (scripted: only
+    TorchScript's ``fork`` runs asynchronously)."""
+
+    def __init__(self, function: nn.Module) -> None:
+        super().__init__()
+        self.function = function
+
+    def forward(self, tokens: torch.Tensor, row: torch.Tensor,
+                mask: torch.Tensor) -> torch.jit.Future[tuple[torch.Tensor, torch.Tensor]]:
+        return torch.jit.fork(self.function, tokens, row, mask)
+
+
+def _launcher(function: Callable[..., Any]) -> Callable[..., torch.Future]:
+    """``function``'s asynchronous launcher: a scripted :class:`_Fork` of a trace; for a plain
+    function (no TorchScript), ``torch.jit.fork`` itself, which runs it at once."""
+    if isinstance(function, torch.jit.ScriptModule):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # as _trace's
+                return torch.jit.script(_Fork(function))
+        except (AttributeError, NotImplementedError, RuntimeError):
+            pass
+    return functools.partial(torch.jit.fork, function)
 
 
 @dataclass(frozen=True)
@@ -268,8 +337,8 @@ class WindowContext:
         encoder: the Safe Task Encoder (frozen or being finetuned; call ``refresh`` after its
             weights change).
         lag: 0, z of each window up to the transition just observed (the encoder call is on
-            the step's critical path); 1, z of the windows one transition older, computed on a
-            second thread while the envs step.
+            the step's critical path); 1, z of the windows one transition older, computed on
+            torch's inter-op thread pool while the envs step.
     """
 
     def __init__(self, num_envs: int, encoder: Encoder, lag: int = 0) -> None:
@@ -279,24 +348,27 @@ class WindowContext:
         traced = TracedCalls(encoder) if isinstance(encoder, nn.Module) else None
         self._call: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = (
             traced or encoder.encode_prepared)
-        self._prepare: Callable[[torch.Tensor], torch.Tensor] = (
-            traced.prepare if traced else encoder.prepare)
+        self._advance: Callable[[torch.Tensor, torch.Tensor, torch.Tensor],
+                                tuple[torch.Tensor, torch.Tensor]] = (
+            traced.advance if traced else functools.partial(advance_windows, encoder))
+        self._launch: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Future] = (
+            traced.launch_advance if traced else _launcher(self._advance))
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.num_envs = num_envs
         self.obs_dim, self.act_dim = int(encoder.obs_dim), int(encoder.act_dim)
         width = encoder.prepare(torch.zeros(1, token_dim(self.obs_dim, self.act_dim))).shape[-1]
         # prepared tokens (derived, normalised and embedded by the encoder, one transition at
-        # a time; zero where padded)
-        self.tokens = np.zeros((num_envs, self.k, width), np.float32)
-        self.mask = np.zeros((num_envs, self.k), bool)
+        # a time; zero where padded); with lag 1 those of the windows before the call in flight
+        self.tokens = torch.zeros(num_envs, self.k, width)
+        self.mask = np.zeros((num_envs, self.k), bool)  # the latest windows' (this thread's)
         self.calls = 0  # encoder calls so far (one per step, plus one per refresh)
         self._empty_z = self._encode_empty()
         self._z = self._empty_z.expand(num_envs, -1).clone()
         # lag 1: the call in flight, and each env's episode count when it was handed over
         self._episode = np.zeros(num_envs, np.int64)
-        self._pending: tuple[Future[torch.Tensor], np.ndarray] | None = None
-        self._thread = ThreadPoolExecutor(1, thread_name_prefix="costar-z") if lag else None
+        self._pending: tuple[torch.Future, np.ndarray] | None = None
+        self.lag = lag
 
     def _encode_empty(self) -> torch.Tensor:
         """z of an episode's first step: a window with no real transition (same for all envs)."""
@@ -305,57 +377,52 @@ class WindowContext:
 
     def _encode(self) -> torch.Tensor:
         self.calls += 1
-        return self._call(torch.from_numpy(self.tokens), torch.from_numpy(self.mask))
-
-    def _hand_over(self) -> None:
-        """Start encoding the current windows on the second thread (lag 1)."""
-        assert self._thread is not None
-        self.calls += 1
-        call = self._thread.submit(self._call, torch.from_numpy(self.tokens.copy()),
-                                   torch.from_numpy(self.mask.copy()))
-        self._pending = (call, self._episode.copy())
+        return self._call(self.tokens, torch.from_numpy(self.mask))
 
     def _take_pending(self) -> torch.Tensor:
-        """z of the windows handed over last; envs whose episode ended since get the empty z."""
+        """z of the windows handed over last (their tokens become the current ones); envs
+        whose episode ended since get the empty z."""
         assert self._pending is not None
         call, episode = self._pending
         self._pending = None
-        z = call.result()
+        self.tokens, z = call.wait()
         z[torch.from_numpy(self._episode != episode)] = self._empty_z
         return z
 
     def begin(self, thresholds: np.ndarray) -> None:
         """All envs start an episode: empty windows."""
         self.settle()
-        self.tokens[:] = 0.0
+        self.tokens.zero_()
         self.mask[:] = False
         self._episode += 1
-        self._z = self._empty_z.expand(self.tokens.shape[0], -1).clone()
+        self._z = self._empty_z.expand(self.num_envs, -1).clone()
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, cost: np.ndarray, threshold: np.ndarray) -> None:
         """Append one transition per env (``[N, ...]`` arrays) and re-encode every window; only
         the new transition is prepared (``encoder.prepare``), the window's others were when they
-        arrived."""
+        arrived. With lag 1 the whole update (prepare, shift, encoder call) runs on the inter-op
+        pool; this thread keeps only the windows' mask."""
         row = token_matrix({"obs": obs, "action": action, "reward": reward,
                             "next_obs": next_obs, "cost": cost, "threshold": threshold},
                            self.obs_dim, self.act_dim, source="online context")
-        self.tokens[:, :-1] = self.tokens[:, 1:]
         self.mask[:, :-1] = self.mask[:, 1:]
-        self.tokens[:, -1] = self._prepare(row).numpy()
         self.mask[:, -1] = True
-        if self._thread is None:
-            self._z = self._encode()
+        mask = torch.from_numpy(self.mask.copy())  # end_episodes changes self.mask in place
+        self.calls += 1
+        if not self.lag:
+            self.tokens, self._z = self._advance(self.tokens, row, mask)
             return
         if self._pending is not None:  # else z stays: an episode start's, or a refreshed one
             self._z = self._take_pending()
-        self._hand_over()
+        call = self._launch(self.tokens, row, mask)
+        self._pending = (call, self._episode.copy())
 
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
-        """Clear the windows of envs whose episode ended; their next z is the empty-window z."""
+        """Clear the windows of envs whose episode ended (their tokens are zeroed by the next
+        step's update); their next z is the empty-window z."""
         done = np.asarray(done, bool)
         if done.any():
-            self.tokens[done] = 0.0
             self.mask[done] = False
             self._episode[done] += 1
             self._z[torch.from_numpy(done)] = self._empty_z

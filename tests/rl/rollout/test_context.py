@@ -395,6 +395,24 @@ def test_lagged_context_gives_the_z_of_the_window_one_transition_older(real_enco
     torch.testing.assert_close(lagged.value(), exact.value(), rtol=1e-4, atol=1e-5)
 
 
+def test_lagged_update_of_a_module_encoder_is_forked_off_the_python_thread(real_encoder):
+    # lag 1 starts each step's window update with TorchScript's fork (the inter-op pool, no
+    # GIL), not the fallback that runs it at once; the result is the one the exact context
+    # gets, a transition later.
+    ctx, exact = WindowContext(2, real_encoder, lag=1), WindowContext(2, real_encoder)
+    rng = np.random.default_rng(7)
+    for context in (ctx, exact):
+        context.begin(np.full(2, 25.0))
+    step = _step(rng, 2, 0)
+    for context in (ctx, exact):
+        context.observe(**step)
+    launchers = ctx._launch.__self__._launchers
+    assert launchers and all(isinstance(f, torch.jit.ScriptModule) for f in launchers.values())
+    ctx.settle()
+    torch.testing.assert_close(ctx.value(), exact.value(), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(ctx.tokens, exact.tokens)
+
+
 def test_lagged_context_is_settled_before_the_encoder_changes(real_encoder):
     ctx = WindowContext(2, real_encoder, lag=1)
     ctx.begin(np.full(2, 25.0))
