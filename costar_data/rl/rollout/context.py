@@ -108,28 +108,26 @@ class TracedCalls:
         return self._run(("encode_prepared", int(tokens.shape[0]), _full_or_empty(mask)),
                          self.module.encode_prepared, tokens, mask)
 
-    def advance(self, tokens: torch.Tensor, row: torch.Tensor,
-                mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._run(self._advance_key(tokens, mask),
+    def advance(self, tokens: torch.Tensor, row: torch.Tensor, mask: torch.Tensor,
+                full: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`advance_windows`; ``full``: whether every window is wholly real after the step
+        (the caller knows it from its own mask; after a step no window is empty)."""
+        return self._run(("advance", int(tokens.shape[0]), full),
                          functools.partial(advance_windows, self.module), tokens, row, mask)
 
-    def launch_advance(self, tokens: torch.Tensor, row: torch.Tensor,
-                       mask: torch.Tensor) -> torch.Future:
+    def launch_advance(self, tokens: torch.Tensor, row: torch.Tensor, mask: torch.Tensor,
+                       full: bool) -> torch.Future:
         """:meth:`advance` started on torch's inter-op thread pool (``torch.jit.fork`` from a
         scripted launcher): it runs there with no Python and no GIL at all, where a Python
         worker thread needs the GIL to start and to return, and takes it from this thread's
         step in the middle of its work. Runs here and now where TorchScript is gone."""
-        key = self._advance_key(tokens, mask)
+        key = ("advance", int(tokens.shape[0]), full)
         launcher = self._launchers.get(key)
         if launcher is None:
-            self.advance(tokens, row, mask)  # traces it (once per key)
+            self.advance(tokens, row, mask, full)  # traces it (once per key)
             launcher = self._launchers[key] = _launcher(self._traces[key])
         with torch.no_grad():  # the forked task runs with this thread's grad mode
             return launcher(tokens, row, mask)
-
-    @staticmethod
-    def _advance_key(tokens: torch.Tensor, mask: torch.Tensor) -> tuple[object, ...]:
-        return ("advance", int(tokens.shape[0]), _full_or_empty(mask))
 
     def _run(self, key: tuple[object, ...], function: Callable[..., Any],
              *args: torch.Tensor) -> Any:
@@ -151,6 +149,25 @@ class TracedCalls:
                 return torch.jit.trace(_Traced(self.module, function), args, check_trace=False)
         except (AttributeError, NotImplementedError):
             return function
+
+
+class _EagerCalls:
+    """:class:`TracedCalls`' interface for an encoder that is not a module: its own methods,
+    called as they are (``launch_advance`` runs at once)."""
+
+    def __init__(self, encoder: Encoder) -> None:
+        self.encoder = encoder
+
+    def __call__(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.encoder.encode_prepared(tokens, mask)
+
+    def advance(self, tokens: torch.Tensor, row: torch.Tensor, mask: torch.Tensor,
+                full: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        return advance_windows(self.encoder, tokens, row, mask)
+
+    def launch_advance(self, tokens: torch.Tensor, row: torch.Tensor, mask: torch.Tensor,
+                       full: bool) -> torch.Future:
+        return torch.jit.fork(self.advance, tokens, row, mask, full)
 
 
 class _Traced(nn.Module):
@@ -345,14 +362,8 @@ class WindowContext:
         if lag not in (0, 1):
             raise ValueError(f"lag {lag}: expected 0 (latest window) or 1 (one transition older)")
         self.encoder = encoder
-        traced = TracedCalls(encoder) if isinstance(encoder, nn.Module) else None
-        self._call: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = (
-            traced or encoder.encode_prepared)
-        self._advance: Callable[[torch.Tensor, torch.Tensor, torch.Tensor],
-                                tuple[torch.Tensor, torch.Tensor]] = (
-            traced.advance if traced else functools.partial(advance_windows, encoder))
-        self._launch: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Future] = (
-            traced.launch_advance if traced else _launcher(self._advance))
+        self._calls = (TracedCalls(encoder) if isinstance(encoder, nn.Module)
+                       else _EagerCalls(encoder))
         self.k = int(encoder.config.window)
         self.dim = int(encoder.config.z_dim)
         self.num_envs = num_envs
@@ -373,11 +384,11 @@ class WindowContext:
     def _encode_empty(self) -> torch.Tensor:
         """z of an episode's first step: a window with no real transition (same for all envs)."""
         tokens = torch.zeros(1, self.k, self.tokens.shape[-1])
-        return self._call(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
+        return self._calls(tokens, torch.zeros(1, self.k, dtype=torch.bool))[0]
 
     def _encode(self) -> torch.Tensor:
         self.calls += 1
-        return self._call(self.tokens, torch.from_numpy(self.mask))
+        return self._calls(self.tokens, torch.from_numpy(self.mask))
 
     def _take_pending(self) -> torch.Tensor:
         """z of the windows handed over last (their tokens become the current ones); envs
@@ -409,13 +420,14 @@ class WindowContext:
         self.mask[:, :-1] = self.mask[:, 1:]
         self.mask[:, -1] = True
         mask = torch.from_numpy(self.mask.copy())  # end_episodes changes self.mask in place
+        full = bool(self.mask[:, 0].all())  # left-padded: the oldest slot is real in every one
         self.calls += 1
         if not self.lag:
-            self.tokens, self._z = self._advance(self.tokens, row, mask)
+            self.tokens, self._z = self._calls.advance(self.tokens, row, mask, full)
             return
         if self._pending is not None:  # else z stays: an episode start's, or a refreshed one
             self._z = self._take_pending()
-        call = self._launch(self.tokens, row, mask)
+        call = self._calls.launch_advance(self.tokens, row, mask, full)
         self._pending = (call, self._episode.copy())
 
     def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:

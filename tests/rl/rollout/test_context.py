@@ -406,7 +406,7 @@ def test_lagged_update_of_a_module_encoder_is_forked_off_the_python_thread(real_
     step = _step(rng, 2, 0)
     for context in (ctx, exact):
         context.observe(**step)
-    launchers = ctx._launch.__self__._launchers
+    launchers = ctx._calls._launchers
     assert launchers and all(isinstance(f, torch.jit.ScriptModule) for f in launchers.values())
     ctx.settle()
     torch.testing.assert_close(ctx.value(), exact.value(), rtol=1e-4, atol=1e-5)
