@@ -9,8 +9,9 @@ through ``costar_data.rl.loop.train`` (rollout, store writes, CRPO/CUP update, l
 
 - ``costar``: CRPO on (s, z), frozen encoder (default ``EncoderConfig``: k = 64, 1 layer,
   width 32; randomly initialised, which costs the same as a trained one), sync vector env, the
-  default ``--z-lag 1``: each step's batched encoder call runs on a second thread while the envs
-  step, and the policy acts on z of each env's last 64 transitions up to the previous one;
+  default ``--z-lag 1``: each step's window update and batched encoder call run on torch's
+  inter-op thread while the envs step, and the policy acts on z of each env's last 64
+  transitions up to the previous one;
 - ``costar-lag0``: the same with ``--z-lag 0``: z of the latest window, the call on the step's
   critical path;
 - ``costar-k32``: the default with a k = 32 encoder (half the tokens per window), to show what

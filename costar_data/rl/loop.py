@@ -108,10 +108,10 @@ class LoopConfig:
                                     "(costar-eval --mixture evaluates the uniform mixture of the "
                                     "late ones, which a Lagrangian multiplier's oscillation "
                                     "moves less than the last policy); 0: none")
-    z_lag: int = option(1, "COSTAR: 1 encodes every env's window on a second thread while the "
-                           "envs step, so the policy acts on z of its last k transitions up to "
-                           "the previous one; 0 waits for z of the latest window each step (the "
-                           "encoder on the critical path)")
+    z_lag: int = option(1, "COSTAR: 1 updates and encodes every env's window on torch's "
+                           "inter-op thread while the envs step, so the policy acts on z of "
+                           "its last k transitions up to the previous one; 0 waits for z of "
+                           "the latest window each step (the encoder on the critical path)")
     tau_input: bool = option(False, "COSTAR: actor and critics get τ itself beside z (context "
                                     "[z, τ]); z orders τ only inside its encoder store's τ "
                                     "range (benchmarks/results/tau-extrapolation.md), but "
