@@ -409,6 +409,7 @@ def test_lagged_update_of_a_module_encoder_is_forked_off_the_python_thread(real_
     launchers = ctx._calls._launchers
     assert launchers and all(isinstance(f, torch.jit.ScriptModule) for f in launchers.values())
     ctx.settle()
+    assert not ctx.value().requires_grad  # the forked task ran under this thread's no_grad
     torch.testing.assert_close(ctx.value(), exact.value(), rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(ctx.tokens, exact.tokens)
 
