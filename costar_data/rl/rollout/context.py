@@ -24,7 +24,7 @@ since ended is never used: that env gets the empty-window z, as an episode's fir
 The update runs as a trace with no Python in it (:class:`TracedCalls`): eager PyTorch takes the
 GIL back between its ~100 small ops, so a call on a Python thread waited for the env step's
 Python and overlapped nothing; a trace on a Python thread still takes the GIL to start and to
-return, which slowed this thread's policy and env step (benchmarks/results/loop-fork.md).
+return, which slowed this thread's policy and env step (benchmarks/results/rollout.md).
 
 The loop drives either one the same way, per step::
 
