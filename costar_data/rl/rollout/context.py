@@ -101,6 +101,7 @@ class TracedCalls:
 
     def __init__(self, module: nn.Module) -> None:
         self.module = module
+        self._advance = functools.partial(advance_windows, module)
         self._traces: dict[tuple[object, ...], Callable[..., Any]] = {}
         self._launchers: dict[tuple[object, ...], Callable[..., torch.Future]] = {}
 
@@ -112,8 +113,8 @@ class TracedCalls:
                 full: bool) -> tuple[torch.Tensor, torch.Tensor]:
         """:func:`advance_windows`; ``full``: whether every window is wholly real after the step
         (the caller knows it from its own mask; after a step no window is empty)."""
-        return self._run(("advance", int(tokens.shape[0]), full),
-                         functools.partial(advance_windows, self.module), tokens, row, mask)
+        return self._run(("advance", int(tokens.shape[0]), full), self._advance,
+                         tokens, row, mask)
 
     def launch_advance(self, tokens: torch.Tensor, row: torch.Tensor, mask: torch.Tensor,
                        full: bool) -> torch.Future:
@@ -124,18 +125,24 @@ class TracedCalls:
         key = ("advance", int(tokens.shape[0]), full)
         launcher = self._launchers.get(key)
         if launcher is None:
-            self.advance(tokens, row, mask, full)  # traces it (once per key)
-            launcher = self._launchers[key] = _launcher(self._traces[key])
+            trace = self._traced(key, self._advance, (tokens, row, mask))
+            launcher = self._launchers[key] = _launcher(trace)
         with torch.no_grad():  # the forked task runs with this thread's grad mode
             return launcher(tokens, row, mask)
 
     def _run(self, key: tuple[object, ...], function: Callable[..., Any],
              *args: torch.Tensor) -> Any:
-        trace = self._traces.get(key)
         with torch.no_grad():
-            if trace is None:
+            return self._traced(key, function, args)(*args)
+
+    def _traced(self, key: tuple[object, ...], function: Callable[..., Any],
+                args: tuple[torch.Tensor, ...]) -> Callable[..., Any]:
+        """``key``'s trace of ``function``, traced on ``args`` the first time."""
+        trace = self._traces.get(key)
+        if trace is None:
+            with torch.no_grad():
                 trace = self._traces[key] = self._trace(function, args)
-            return trace(*args)
+        return trace
 
     def _trace(self, function: Callable[..., Any],
                args: tuple[torch.Tensor, ...]) -> Callable[..., Any]:
