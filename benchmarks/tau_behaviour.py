@@ -23,7 +23,8 @@ another env, τ), MCRPO given an uninformative z (``costar-saute-cost0.3-other-z
 episode's first full window on), a z that knows the task but not the events after it), and a
 candidate, ``costar-moved``, CRPO on (s, z held and held anew where it moves farther than
 ``costar-finetune --z-hold-radius``, 2.0, or 2.5 in ``costar-moved-r2.5``: it follows a switch
-of the cost function), each
+of the cost function) and ``costar-saute-cost0.3-zdrop0.5``, ``costar-saute-cost0.3`` trained
+with half its episodes on another env's z (``--z-dropout 0.5``) and evaluated on its own, each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
@@ -141,6 +142,10 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # costar-saute-cost0.3 on another env's z: does the budget beside z need z's content?
            "costar-saute-cost0.3-other-z": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                             "overspent_cost": 0.3, "z_source": "other-env"},
+           # and trained with half its episodes on another env's z, evaluated on its own: must
+           # the policy then read the budget? (rollout.z_sources.DroppedZ)
+           "costar-saute-cost0.3-zdrop0.5": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                             "overspent_cost": 0.3, "z_dropout": 0.5},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
            "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},

@@ -134,6 +134,11 @@ class LoopConfig:
                                   "z changes on 3.5 percent of within-constraint steps and follows "
                                   "the switch in 22.5 / 17 steps "
                                   "(benchmarks/results/z-views-PointGoal.md)")
+    z_dropout: float = option(0.0, "COSTAR, training rollouts only: the probability that an "
+                                   "episode acts on another env's z (as --z-source other-env) "
+                                   "from start to end, so its constraint must be kept by the "
+                                   "budget beside z rather than by the recent cost z carries; "
+                                   "0 is off; evaluation always acts on the env's own z")
     threshold_input: str = option("tau", "how τ enters the context of the baselines (and of "
                                          "COSTAR with --tau-input): tau, the task's threshold; "
                                          "budget, the episode's remaining budget τ minus its "
@@ -230,6 +235,15 @@ class LoopConfig:
                 and self.eval_tasks * self.eval_episodes < 2):
             raise ValueError("z_source other-env: the evaluation curve needs at least 2 envs "
                              "(--eval-tasks × --eval-episodes >= 2, or --eval-every 0)")
+        if not 0.0 <= self.z_dropout < 1.0:
+            raise ValueError(f"z_dropout {self.z_dropout}: expected a probability in [0, 1) "
+                             f"(1 is --z-source other-env)")
+        if self.z_dropout and (self.algo != "costar" or self.z_source != "own"):
+            raise ValueError("z_dropout: drops an env's own z, so it needs --algo costar and "
+                             "--z-source own")
+        if self.z_dropout and self.envs // self.workers < 2:
+            raise ValueError(f"z_dropout: needs at least 2 envs per rollout worker (got --envs "
+                             f"{self.envs} over {self.workers} worker(s))")
         if not self.z_hold_radius > 0:
             raise ValueError(f"z_hold_radius {self.z_hold_radius}: expected a distance > 0")
         if self.z_lag not in (0, 1):
@@ -253,9 +267,14 @@ class LoopConfig:
 
     @property
     def context_options(self) -> ContextOptions:
-        """What the run's contexts (rollouts, evaluation curve, ``costar-eval``) are made with."""
+        """What the run's evaluation contexts (evaluation curve, ``costar-eval``) are made with."""
         return ContextOptions(self.z_lag, self.tau_input, self.z_source, self.z_hold_radius,
                               self.threshold_input, self.max_episode_steps or EPISODE_STEPS)
+
+    @property
+    def rollout_context_options(self) -> ContextOptions:
+        """Those of its training rollouts: the evaluation's, with ``z_dropout``."""
+        return replace(self.context_options, z_dropout=self.z_dropout)
 
 
 @dataclass
@@ -282,7 +301,7 @@ TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 # Settings a resumed run must share with the run that wrote the checkpoint: where it reads and
 # writes, and what the policy's inputs and reward mean (a budget read as τ would train silently).
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
-                "max_episode_steps", "tau_input", "z_source", "threshold_input",
+                "max_episode_steps", "tau_input", "z_source", "z_dropout", "threshold_input",
                 "reward_shaping", "unsafe_reward", "overspent_cost")
 
 
@@ -346,7 +365,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
         else:
             finetuner = EncoderFinetuner(encoder, store, cfg.finetune_steps, cfg.finetune_lr,
                                          cfg.finetune_groups, cfg.seed)
-    context = make_context(cfg.envs, encoder, cfg.context_options)
+    context = make_context(cfg.envs, encoder, cfg.rollout_context_options)
 
     # --- policy and algorithm --------------------------------------------------------------------
     per_env = math.ceil(cfg.rl.steps_per_epoch / cfg.envs)
@@ -487,7 +506,7 @@ def _rollouts(cfg: LoopConfig, spec: WorkerSpec, ac: ActorCritic,
     # Actors on other nodes resolve the store path there: make it absolute here.
     spec = replace(spec, store=str(Path(cfg.store).resolve()))
     return RayRollouts(worker_specs(spec, split_envs(cfg.envs, cfg.workers)), ac, encoder,
-                       cfg.rl, cfg.threads, cfg.address, cfg.context_options)
+                       cfg.rl, cfg.threads, cfg.address, cfg.rollout_context_options)
 
 
 def config_from_dict(data: dict[str, Any]) -> LoopConfig:
@@ -497,6 +516,7 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("tau_input", False)  # runs from before the [z, τ] context
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
     data.setdefault("z_hold_radius", DEFAULT_CONTEXT.z_hold_radius)  # runs from before it
+    data.setdefault("z_dropout", 0.0)  # runs from before it
     data.setdefault("threshold_input", "tau")  # runs from before the budget input
     data.setdefault("reward_shaping", "none")  # runs from before Sauté's reward
     data.setdefault("unsafe_reward", 0.0)

@@ -164,6 +164,26 @@ def test_diagnostic_z_sources_train_and_evaluate_with_the_same_view(tmp_path, en
              z_hold_radius=-1.0)
 
 
+def test_z_dropout_trains_on_dropped_z_and_evaluates_on_the_own(tmp_path, encoder_path,
+                                                                monkeypatch):
+    """--z-dropout 0.5: the training rollouts' context is DroppedZ, the saved policy's (what
+    costar-eval and the evaluation curve act on) the env's own z."""
+    built = []
+    make = loop_module.make_context
+    monkeypatch.setattr(loop_module, "make_context",
+                        lambda *args: built.append(make(*args)) or built[-1])
+    train(tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_dropout=0.5,
+                    steps=EPOCH))
+    assert type(built[0]).__name__ == "DroppedZ" and built[0].p == 0.5
+    trained = load_policy(tmp_path / "run")
+    assert trained.config.z_dropout == 0.5
+    assert type(trained.context(2)).__name__ == "WindowContext"
+    with pytest.raises(ValueError, match="z_dropout: drops an env's own z"):
+        tiny_loop(tmp_path, algo="mcrpo", z_dropout=0.5)
+    with pytest.raises(ValueError, match=r"z_dropout 1.0: expected a probability in \[0, 1\)"):
+        tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_dropout=1.0)
+
+
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):
     cfg = tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), encoder_mode="finetune",
                finetune_steps=3, finetune_groups=2, suite="multi")

@@ -219,8 +219,8 @@ def _launcher(function: Callable[..., Any]) -> Callable[..., torch.Future]:
 @dataclass(frozen=True)
 class ContextOptions:
     """How a run computes its context (``LoopConfig``'s ``z_lag``, ``tau_input``, ``z_source``,
-    ``z_hold_radius`` and ``threshold_input``); what every place that builds a run's context
-    needs besides the encoder."""
+    ``z_hold_radius``, ``threshold_input`` and, in training rollouts only, ``z_dropout``); what
+    every place that builds a run's context needs besides the encoder."""
 
     z_lag: int = 0
     tau_input: bool = False
@@ -228,6 +228,7 @@ class ContextOptions:
     z_hold_radius: float = 2.0
     threshold_input: str = "tau"
     episode_steps: int = EPISODE_STEPS  # T of ``budget-rate``: the run's episode limit
+    z_dropout: float = 0.0  # ``z_sources.DroppedZ``'s p; 0 wherever a policy is evaluated
 
 
 THRESHOLD_INPUTS = ("tau", "budget", "budget-rate")
@@ -252,7 +253,7 @@ def make_context(num_envs: int, encoder: Encoder | None,
     if encoder is None:
         return threshold
     window = z_view(WindowContext(num_envs, encoder, lag=options.z_lag), options.z_source,
-                    options.z_lag, options.z_hold_radius)
+                    options.z_lag, options.z_hold_radius, options.z_dropout)
     return ZTauContext(window, threshold) if options.tau_input else window
 
 

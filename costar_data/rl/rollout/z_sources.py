@@ -20,6 +20,11 @@ one thing out of z, so a run can show which part of z the policy's behaviour dep
   control: it follows a switch of the cost function (z of a new constraint lies farther away)
   and hides the smaller within-constraint movement, most of which is the window's recent cost
   (benchmarks/results/z-content-PointGoal.md).
+
+One view is a training regulariser, not a control: :class:`DroppedZ` (``--z-dropout p``) gives
+each training episode, with probability p, another env's z for the whole episode, so the policy
+cannot keep every task's cost under its τ by reading its own recent cost off z and must also
+read the budget beside it; evaluation always acts on the env's own z.
 """
 
 from __future__ import annotations
@@ -95,6 +100,42 @@ class OtherEnvZ(WindowView):
         return torch.roll(self.window.value(), shifts=-1, dims=0)
 
 
+class DroppedZ(WindowView):
+    """Each episode acts on the env's own z, or with probability ``p`` on env (i + 1) mod N's z
+    (:class:`OtherEnvZ`) from its first step to its last (``--z-dropout p``, training only).
+
+    Why: on Swimmer's train suite the policy's own z is mostly a running measure of its recent
+    cost (benchmarks/results/z-content-SwimmerVelocity.md); COSTAR brakes on it and spends the
+    same at every τ, where on another env's z it reads the budget and its cost follows τ
+    (tau-behaviour-saute-cost0.3-costar-other-z-SwimmerVelocity-2m.md). In the dropped episodes
+    z carries no sign of the env's own cost, so the constraint of those episodes must be kept
+    by the budget. The draws come from torch's global generator, which the run seeds."""
+
+    def __init__(self, window: ZWindow, p: float) -> None:
+        super().__init__(window)
+        if not 0.0 < p < 1.0:
+            raise ValueError(f"z_dropout {p}: expected a probability between 0 and 1 "
+                             f"(0 is off, 1 is --z-source other-env)")
+        if self.num_envs < 2:
+            raise ValueError(f"z_dropout: needs at least 2 envs to take another env's z "
+                             f"(got {self.num_envs})")
+        self.p = p
+        self.dropped = torch.zeros(self.num_envs, dtype=torch.bool)
+
+    def begin(self, thresholds: np.ndarray) -> None:
+        super().begin(thresholds)
+        self.dropped = torch.rand(self.num_envs) < self.p
+
+    def end_episodes(self, done: np.ndarray, thresholds: np.ndarray) -> None:
+        super().end_episodes(done, thresholds)
+        done = torch.from_numpy(np.asarray(done, bool))
+        self.dropped[done] = (torch.rand(self.num_envs) < self.p)[done]
+
+    def value(self) -> torch.Tensor:
+        z = self.window.value()
+        return torch.where(self.dropped[:, None], torch.roll(z, shifts=-1, dims=0), z)
+
+
 class HeldZ(WindowView):
     """Each env's z, held from its episode's first full window on (``--z-source held``).
 
@@ -160,10 +201,15 @@ class HeldUntilMovedZ(HeldZ):
         self.hold_at[moved] = self.steps[moved] + self.window.k
 
 
-def z_view(window: ZWindow, source: str, lag: int, radius: float) -> ZWindow:
-    """The context ``source`` names over ``window`` (``radius``: ``held-until-moved``'s)."""
+def z_view(window: ZWindow, source: str, lag: int, radius: float,
+           dropout: float = 0.0) -> ZWindow:
+    """The context ``source`` names over ``window`` (``radius``: ``held-until-moved``'s;
+    ``dropout`` > 0: :class:`DroppedZ` over the env's own z)."""
+    if dropout and source != "own":
+        raise ValueError(f"z_dropout {dropout}: drops the env's own z (--z-source own), not "
+                         f"{source!r}")
     if source == "own":
-        return window
+        return DroppedZ(window, dropout) if dropout else window
     if source == "other-env":
         return OtherEnvZ(window)
     if source == "held":

@@ -21,7 +21,13 @@ from costar_data.rl.rollout.context import (
     ZTauContext,
     make_context,
 )
-from costar_data.rl.rollout.z_sources import Z_SOURCES, HeldUntilMovedZ, HeldZ, OtherEnvZ
+from costar_data.rl.rollout.z_sources import (
+    Z_SOURCES,
+    DroppedZ,
+    HeldUntilMovedZ,
+    HeldZ,
+    OtherEnvZ,
+)
 
 OBS, ACT = 3, 2
 
@@ -215,6 +221,44 @@ def test_other_env_z_is_the_next_envs_z():
         assert not np.array_equal(z[:, 1], mine[:, 1])  # no env sees its own costs
     with pytest.raises(ValueError, match="at least 2 envs"):
         make_context(1, FakeEncoder(k), ContextOptions(z_source="other-env"))
+
+
+def test_dropped_z_is_own_or_the_next_envs_for_a_whole_episode():
+    """--z-dropout p: each episode acts on its own z or, drawn with p, on the next env's, from
+    its first step to its last; an episode that ends draws again, the others keep theirs."""
+    k, n = 4, 64
+    torch.manual_seed(0)
+    own = WindowContext(n, FakeEncoder(k))
+    ctx = make_context(n, FakeEncoder(k), ContextOptions(z_dropout=0.5))
+    assert isinstance(ctx, DroppedZ) and ctx.dim == own.dim
+
+    def dropped_now() -> np.ndarray:
+        z, mine = ctx.value().numpy(), own.value().numpy()
+        is_own = (z == mine).all(1)
+        assert (is_own | (z == mine[np.r_[1:n, 0]]).all(1)).all()  # own z or the next env's
+        return ~is_own
+
+    for c in (ctx, own):
+        c.begin(np.full(n, 25.0))
+    episode = None
+    for t in range(6):
+        for c in (ctx, own):
+            c.observe(**_costs(n, t))
+        now = dropped_now()
+        assert episode is None or np.array_equal(now, episode)  # held for the whole episode
+        episode = now
+    assert 16 < episode.sum() < 48  # about half of 64
+    done = np.arange(n) % 2 == 0
+    for c in (ctx, own):
+        c.end_episodes(done, np.full(n, 25.0))
+        c.observe(**_costs(n, 0))
+    now = dropped_now()
+    np.testing.assert_array_equal(now[~done], episode[~done])
+    assert not np.array_equal(now[done], episode[done])  # drawn again
+    with pytest.raises(ValueError, match=r"z_dropout 1\.0: expected a probability"):
+        make_context(n, FakeEncoder(k), ContextOptions(z_dropout=1.0))
+    with pytest.raises(ValueError, match="drops the env's own z"):
+        make_context(n, FakeEncoder(k), ContextOptions(z_source="held", z_dropout=0.5))
 
 
 @pytest.mark.parametrize("source", [s for s in Z_SOURCES if s != "own"])
