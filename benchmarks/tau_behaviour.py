@@ -24,7 +24,8 @@ episode's first full window on), a z that knows the task but not the events afte
 candidate, ``costar-moved``, CRPO on (s, z held and held anew where it moves farther than
 ``costar-finetune --z-hold-radius``, 2.0, or 2.5 in ``costar-moved-r2.5``: it follows a switch
 of the cost function) and ``costar-saute-cost0.3-zdrop0.5``, ``costar-saute-cost0.3`` trained
-with half its episodes on another env's z (``--z-dropout 0.5``) and evaluated on its own, each
+with half its episodes on another env's z (``--z-dropout 0.5``) and evaluated on its own, and
+``costar-saute-cost0.3-critic-noz``, its critics on (s, budget) alone (``--no-critic-z``), each
 constraint rule (``task``: per-task decisions, the default; ``cost-first``: per-task decisions
 with the step on the violating tasks' cost alone while any violates, ``RLConfig.crpo_step``;
 ``lagrangian``: every sample on A_r − λ_task·A_c, one multiplier per task; ``pid-lagrangian``:
@@ -146,6 +147,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # the policy then read the budget? (rollout.z_sources.DroppedZ)
            "costar-saute-cost0.3-zdrop0.5": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                              "overspent_cost": 0.3, "z_dropout": 0.5},
+           # and with critics on (s, budget) alone: must the cost critic then read the budget?
+           "costar-saute-cost0.3-critic-noz": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                               "overspent_cost": 0.3, "critic_z": False},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
            "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},

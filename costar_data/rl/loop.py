@@ -117,6 +117,11 @@ class LoopConfig:
                                     "range (benchmarks/results/tau-extrapolation.md), but "
                                     "this did not make cost follow τ either "
                                     "(tau-behaviour-span-SwimmerVelocity.md)")
+    critic_z: bool = option(True, "COSTAR: the reward and cost critics read z as the actor "
+                                  "does (the paper's form); --no-critic-z: they read (s, τ or "
+                                  "the budget) alone, so the cost critic must predict from the "
+                                  "budget, not from the recent cost z carries; the actor still "
+                                  "reads z")
     z_source: str = option("own", "COSTAR: own (z of each env's own window, the method); "
                                   "the diagnostic controls of tau_behaviour.py: other-env "
                                   "(each env acts on the next env's z: z's statistics, no "
@@ -235,6 +240,8 @@ class LoopConfig:
                 and self.eval_tasks * self.eval_episodes < 2):
             raise ValueError("z_source other-env: the evaluation curve needs at least 2 envs "
                              "(--eval-tasks × --eval-episodes >= 2, or --eval-every 0)")
+        if not self.critic_z and self.algo != "costar":
+            raise ValueError("critic_z: only --algo costar has a z for its critics to leave out")
         if not 0.0 <= self.z_dropout < 1.0:
             raise ValueError(f"z_dropout {self.z_dropout}: expected a probability in [0, 1) "
                              f"(1 is --z-source other-env)")
@@ -301,8 +308,8 @@ TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 # Settings a resumed run must share with the run that wrote the checkpoint: where it reads and
 # writes, and what the policy's inputs and reward mean (a budget read as τ would train silently).
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
-                "max_episode_steps", "tau_input", "z_source", "z_dropout", "threshold_input",
-                "reward_shaping", "unsafe_reward", "overspent_cost")
+                "max_episode_steps", "tau_input", "critic_z", "z_source", "z_dropout",
+                "threshold_input", "reward_shaping", "unsafe_reward", "overspent_cost")
 
 
 def _same_setting(key: str, saved: Any, now: Any) -> bool:
@@ -371,7 +378,9 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
     per_env = math.ceil(cfg.rl.steps_per_epoch / cfg.envs)
     epoch_steps = per_env * cfg.envs
     total_epochs = max(1, math.ceil(cfg.steps / epoch_steps))
-    ac = ActorCritic(obs_dim, context.dim, act_dim, cfg.rl)
+    # without --critic-z the critics read (s, τ or budget): the context less z's columns
+    ac = ActorCritic(obs_dim, context.dim, act_dim, cfg.rl,
+                     critic_skip=0 if cfg.critic_z else context.dim - int(cfg.tau_input))
     algo: CRPO | CUP = (CUP(ac, cfg.rl, total_epochs, len(tasks), cfg.seed)
                         if cfg.algo == "mcup" else CRPO(ac, cfg.rl, cfg.seed, len(tasks)))
     recent = RecentEpisodes(cfg.rl.cost_window, cfg.rl.task_cost_window)
@@ -483,7 +492,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
                 "finetuner": finetuner.state_dict() if finetuner is not None else None,
                 "torch_rng": torch.get_rng_state(), "recent": recent.state(),
                 "segments": list(segments), "run_id": run_id, "encoder_hash": encoder_hash,
-                "dims": {"obs": obs_dim, "context": context.dim, "act": act_dim},
+                "dims": ac.dims,
             })
             checkpoint_s = time.perf_counter() - t0
             timings["checkpoint"] += checkpoint_s
@@ -517,6 +526,7 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("z_source", "own")  # runs from before the diagnostic z sources
     data.setdefault("z_hold_radius", DEFAULT_CONTEXT.z_hold_radius)  # runs from before it
     data.setdefault("z_dropout", 0.0)  # runs from before it
+    data.setdefault("critic_z", True)  # runs from before --no-critic-z
     data.setdefault("threshold_input", "tau")  # runs from before the budget input
     data.setdefault("reward_shaping", "none")  # runs from before Sauté's reward
     data.setdefault("unsafe_reward", 0.0)

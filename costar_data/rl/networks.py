@@ -54,13 +54,20 @@ class GaussianActor(nn.Module):
 
 
 class Critic(nn.Module):
-    """State value V(s, context) for the reward or the cost."""
+    """State value V(s, context) for the reward or the cost; with ``columns``, of those columns
+    of the network input alone."""
 
-    def __init__(self, in_dim: int, cfg: RLConfig) -> None:
+    def __init__(self, in_dim: int, cfg: RLConfig, columns: list[int] | None = None) -> None:
         super().__init__()
-        self.net = mlp(in_dim, cfg.hidden_sizes, 1, cfg.activation)
+        self.net = mlp(in_dim if columns is None else len(columns), cfg.hidden_sizes, 1,
+                       cfg.activation)
+        self.columns: torch.Tensor | None
+        self.register_buffer("columns", None if columns is None else torch.tensor(columns),
+                             persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.columns is not None:
+            x = x.index_select(-1, self.columns)
         return self.net(x).squeeze(-1)
 
 
@@ -129,16 +136,38 @@ class ActorCritic(nn.Module):
         context_dim: size of z (COSTAR) or 1 (τ, for MCRPO/MCUP).
         act_dim: action size.
         cfg: network shapes and whether to normalise.
+        critic_skip: the critics leave out the context's first ``critic_skip`` columns (z, for
+            ``costar-finetune --no-critic-z``); the actor always reads all of them.
     """
 
-    def __init__(self, obs_dim: int, context_dim: int, act_dim: int, cfg: RLConfig) -> None:
+    def __init__(self, obs_dim: int, context_dim: int, act_dim: int, cfg: RLConfig,
+                 critic_skip: int = 0) -> None:
         super().__init__()
+        if not 0 <= critic_skip <= context_dim:
+            raise ValueError(f"critic_skip {critic_skip}: expected 0 to the context's "
+                             f"{context_dim} columns")
         self.obs_dim, self.context_dim, self.act_dim = obs_dim, context_dim, act_dim
+        self.critic_skip = critic_skip
         in_dim = obs_dim + context_dim
+        columns = None
+        if critic_skip:
+            columns = [*range(obs_dim), *range(obs_dim + critic_skip, in_dim)]
         self.norm = RunningNorm(in_dim, enabled=cfg.obs_normalize)
         self.actor = GaussianActor(in_dim, act_dim, cfg)
-        self.reward_critic = Critic(in_dim, cfg)
-        self.cost_critic = Critic(in_dim, cfg)
+        self.reward_critic = Critic(in_dim, cfg, columns)
+        self.cost_critic = Critic(in_dim, cfg, columns)
+
+    @property
+    def dims(self) -> dict[str, int]:
+        """The sizes a checkpoint or a rollout worker rebuilds the networks from
+        (:meth:`from_dims`)."""
+        return {"obs": self.obs_dim, "context": self.context_dim, "act": self.act_dim,
+                "critic_skip": self.critic_skip}
+
+    @classmethod
+    def from_dims(cls, dims: dict[str, int], cfg: RLConfig) -> ActorCritic:
+        """The networks of :attr:`dims` (checkpoints from before ``critic_skip``: 0)."""
+        return cls(dims["obs"], dims["context"], dims["act"], cfg, dims.get("critic_skip", 0))
 
     def inputs(self, obs: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """Normalised network input concat(s, context)."""

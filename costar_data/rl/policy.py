@@ -97,7 +97,7 @@ def _trained(state: dict[str, Any], weights: dict[str, Any], ckpt_path: Path) ->
     run_dir = ckpt_path.parent
     cfg = config_from_dict(state["config"])
     dims = state["dims"]
-    ac = ActorCritic(dims["obs"], dims["context"], dims["act"], cfg.rl)
+    ac = ActorCritic.from_dims(dims, cfg.rl)
     ac.load_state_dict(weights["policy"])
     ac.eval()
     encoder = None

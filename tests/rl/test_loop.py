@@ -184,6 +184,20 @@ def test_z_dropout_trains_on_dropped_z_and_evaluates_on_the_own(tmp_path, encode
         tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_dropout=1.0)
 
 
+def test_no_critic_z_trains_critics_on_the_budget_and_loads_back(tmp_path, encoder_path):
+    """--no-critic-z with --tau-input: the saved policy's critics read (s, budget), its actor
+    (s, z, budget); a checkpoint keeps the sizes, so costar-eval rebuilds the same networks."""
+    result = train(tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), tau_input=True,
+                             critic_z=False, steps=EPOCH))
+    trained = load_policy(result.out)
+    obs, context = trained.ac.obs_dim, trained.ac.context_dim
+    assert trained.config.critic_z is False and trained.ac.critic_skip == context - 1
+    assert trained.ac.cost_critic.net[0].in_features == obs + 1
+    assert trained.ac.actor.mean[0].in_features == obs + context
+    with pytest.raises(ValueError, match="critic_z: only --algo costar"):
+        tiny_loop(tmp_path, algo="mcrpo", critic_z=False)
+
+
 def test_finetune_trains_encoder_and_tags_each_epoch(tmp_path, encoder_path):
     cfg = tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), encoder_mode="finetune",
                finetune_steps=3, finetune_groups=2, suite="multi")

@@ -48,7 +48,7 @@ class _RolloutActor:
                  options: ContextOptions = DEFAULT_CONTEXT) -> None:
         torch.set_num_threads(threads)
         self.spec, self.encoder = spec, encoder
-        ac = ActorCritic(dims["obs"], dims["context"], dims["act"], rl)
+        ac = ActorCritic.from_dims(dims, rl)
         context = make_context(spec.num_envs, encoder, options)
         self.worker = RolloutWorker(spec, ac, context, track_norm=True)
 
@@ -94,7 +94,7 @@ class RayRollouts:
         self.ac, self.encoder = ac, encoder
         self._started = connect(ray, address, private, len(specs))
         self._encoder_dirty = False  # the actors start with the encoder as it is now
-        dims = {"obs": ac.obs_dim, "context": ac.context_dim, "act": ac.act_dim}
+        dims = ac.dims
         actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RolloutActor)
         self.actors = [actor.remote(spec, dims, rl, encoder, threads, options)
                        for spec in specs]
