@@ -309,7 +309,13 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
                "costar-saute-cost0.3-other-z": "salmon", "mcup-saute-cost0.3": "darkgreen",
                "costar-finetune-saute-cost0.3": "orangered",
                "costar-tau": "tab:orange", "tau-other-z": "tab:green", "costar-held": "tab:purple",
-               "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive"}
+               "costar-moved": "tab:brown", "costar-moved-r2.5": "tab:olive",
+               "costar-saute-cost0.3-zdrop0.5": "tab:purple",
+               "costar-saute-cost0.3-critic-noz": "tab:orange"}
+    algos = {a for a, _, _, _ in summaries}
+    spare = iter(("tab:cyan", "tab:olive", "tab:brown", "tab:pink", "tab:green"))
+    for algo in sorted(algos - set(colours)):  # a method without a colour still gets its own
+        colours[algo] = next(spare, "tab:gray")
     for ax, mode in zip(axes, modes, strict=True):
         for (algo, rule, _seed, m), s in sorted(summaries.items()):
             if m == mode:
@@ -318,7 +324,6 @@ def _plot(path: Path, env: str, summaries: dict[Key, dict], modes: list[str]) ->
         ax.plot(TAUS, TAUS, color="black", linewidth=0.8)
         ax.set_xlabel("threshold τ of the evaluation task")
         ax.set_title(mode)
-    algos = {a for a, _, _, _ in summaries}
     rules = {r for _, r, _, _ in summaries}
     handles = [plt.Line2D([], [], color=c, label=a) for a, c in colours.items() if a in algos]
     handles += [plt.Line2D([], [], color="gray", linestyle=ls, label=f"constraint {r}")
