@@ -121,7 +121,10 @@ class LoopConfig:
                                   "does (the paper's form); --no-critic-z: they read (s, τ or "
                                   "the budget) alone, so the cost critic must predict from the "
                                   "budget, not from the recent cost z carries; the actor still "
-                                  "reads z")
+                                  "reads z (a variant: on Swimmer's train suite cost followed τ "
+                                  "on 2 of 3 seeds with the mean action, 3 of 3 sampled, as "
+                                  "three different behaviours, benchmarks/results/tau-behaviour-"
+                                  "saute-cost0.3-costar-candidates-SwimmerVelocity-2m.md)")
     z_source: str = option("own", "COSTAR: own (z of each env's own window, the method); "
                                   "the diagnostic controls of tau_behaviour.py: other-env "
                                   "(each env acts on the next env's z: z's statistics, no "
@@ -143,7 +146,11 @@ class LoopConfig:
                                    "episode acts on another env's z (as --z-source other-env) "
                                    "from start to end, so its constraint must be kept by the "
                                    "budget beside z rather than by the recent cost z carries; "
-                                   "0 is off; evaluation always acts on the env's own z")
+                                   "0 is off; evaluation always acts on the env's own z (a "
+                                   "variant: at 0.5 on Swimmer's train suite cost followed τ on "
+                                   "3 of 3 seeds with the mean action but 1 of 3 sampled, "
+                                   "tau-behaviour-saute-cost0.3-costar-candidates-"
+                                   "SwimmerVelocity-2m.md)")
     threshold_input: str = option("tau", "how τ enters the context of the baselines (and of "
                                          "COSTAR with --tau-input): tau, the task's threshold; "
                                          "budget, the episode's remaining budget τ minus its "

@@ -137,7 +137,8 @@ class ActorCritic(nn.Module):
         act_dim: action size.
         cfg: network shapes and whether to normalise.
         critic_skip: the critics leave out the context's first ``critic_skip`` columns (z, for
-            ``costar-finetune --no-critic-z``); the actor always reads all of them.
+            ``costar-finetune --no-critic-z``, a measured variant that did not make COSTAR's
+            cost follow τ on every seed); the actor always reads all of them.
     """
 
     def __init__(self, obs_dim: int, context_dim: int, act_dim: int, cfg: RLConfig,

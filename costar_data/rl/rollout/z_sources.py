@@ -109,7 +109,10 @@ class DroppedZ(WindowView):
     same at every τ, where on another env's z it reads the budget and its cost follows τ
     (tau-behaviour-saute-cost0.3-costar-other-z-SwimmerVelocity-2m.md). In the dropped episodes
     z carries no sign of the env's own cost, so the constraint of those episodes must be kept
-    by the budget. The draws come from torch's global generator, which the run seeds."""
+    by the budget. The draws come from torch's global generator, which the run seeds.
+    Measured at p = 0.5 (3 seeds, 2M steps), it is not a fix: the mean action's cost follows τ
+    on 3 of 3 seeds but barely, sampled actions on 1 of 3
+    (tau-behaviour-saute-cost0.3-costar-candidates-SwimmerVelocity-2m.md). Off by default."""
 
     def __init__(self, window: ZWindow, p: float) -> None:
         super().__init__(window)
