@@ -259,6 +259,7 @@ def _summary(saved: dict, distance: float) -> dict:
             "within": float(np.mean(cost <= tau + distance)),
             "kept": dict(zip(tau.tolist(), (cost <= tau + distance).tolist(), strict=True)),
             "low_ratio": _ratio(cost[TAUS.index(10.0)], cost[TAUS.index(25.0)]),
+            "returns": np.array([r["return_mean"] for r in rows]),
             "return": float(np.mean([r["return_mean"] for r in rows]))}
 
 
@@ -389,6 +390,19 @@ def _constraint_lines(args: argparse.Namespace, summaries: dict[Key, dict],
     return lines
 
 
+def _return_lines(summaries: dict[Key, dict], order: list[Key]) -> list[str]:
+    """Mean return per τ, rows as the cost table's: what spending more buys the policy."""
+    lines = ["", "Mean evaluation return per τ (rows as above): where it hardly rises with τ, "
+             "a policy gains little by spending what a higher τ allows.", "",
+             "| policy | method | constraint | seed | " + " | ".join(f"τ={t:g}" for t in TAUS)
+             + " |", "|---|---|---|---|" + "---|" * len(TAUS)]
+    for algo, rule, seed, mode in order:
+        returns = summaries[(algo, rule, seed, mode)]["returns"]
+        lines.append(f"| {mode} | {algo} | {rule} | {seed} | "
+                     + " | ".join(f"{r:.1f}" for r in returns) + " |")
+    return lines
+
+
 def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tuple, Path],
            changed: dict[tuple, str], command: str, labels: list[str],
            train: dict[Key, dict]) -> None:
@@ -437,6 +451,7 @@ def _write(args: argparse.Namespace, summaries: dict[Key, dict], runs: dict[tupl
             rhos = ", ".join(f"{s['rho']:.2f}" for s in seeds)
             lines.append(f"- {mode}, {algo}, {rule}: {met} of {len(seeds)} (ρ {rhos}); "
                          f"interval above: {above}, below: {below}")
+    lines += _return_lines(summaries, order)
     if train:
         lines += _constraint_lines(args, summaries, train, labels)
     lines += ["", f"![cost against τ]({plot.name})", "",
