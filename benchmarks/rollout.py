@@ -23,7 +23,9 @@ The encoder is the default ``EncoderConfig`` (k = 64), randomly initialised (its
 depend on its weights). Reported per env and variant: µs per vector step (16 env steps), median
 (min-max) over rounds; the loop's step buckets (policy = acting, env = ``VectorEnv.step``,
 encoder = window update + the wait for the call, buffers = episode recording); and each round's
-ratio to ``tau`` and of ``lag1`` to ``lag1-thread``, medians (min-max) of the rounds.
+ratio to ``tau`` and of ``lag1`` to ``lag1-thread``, medians (min-max) of the rounds. Then
+what starting one update costs the stepping thread, per launcher (``LAUNCHES`` starts of the
+warm trace on the windows as the rounds left them, each waited for outside the timer).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import torch
 from _runs import emit
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder
+from costar_data.encoder.features import token_dim
 from costar_data.envs import EPISODE_STEPS
 from costar_data.rl.config import RLConfig
 from costar_data.rl.networks import ActorCritic
@@ -53,6 +56,7 @@ RESULTS = Path(__file__).parent / "results" / "rollout.md"
 ENVS = ("PointGoal", "SwimmerVelocity")
 VARIANTS = ("tau", "lag0", "lag1", "lag1-thread")
 NUM_ENVS = 16
+LAUNCHES = 300
 
 
 class _Waitable:
@@ -108,12 +112,30 @@ def _round(stepper: EnvStepper, steps: int) -> dict[str, float]:
     return {key: 1e6 * value / steps for key, value in result.items()}
 
 
+def _launch_us(context: WindowContext) -> list[float]:
+    """µs to start each of ``LAUNCHES`` window updates (the call only, not the update) with the
+    context's launcher, on its windows as they stand and one new transition of zeros."""
+    context.settle()
+    row = torch.zeros(NUM_ENVS, token_dim(context.obs_dim, context.act_dim))
+    mask = torch.from_numpy(context.mask.copy())
+    full = bool(context.mask[:, 0].all())
+    calls = context._calls  # the launcher is what is timed
+    times = []
+    for _ in range(LAUNCHES):
+        started = time.perf_counter()
+        future = calls.launch_advance(context.tokens, row, mask, full)
+        times.append(1e6 * (time.perf_counter() - started))
+        future.wait()
+    return times
+
+
 def _fmt(values: list[float], digits: int = 0) -> str:
     return (f"{statistics.median(values):,.{digits}f} "
             f"({min(values):,.{digits}f}–{max(values):,.{digits}f})")
 
 
-def _report(args: argparse.Namespace, runs: dict, load: tuple[float, float]) -> str:
+def _report(args: argparse.Namespace, runs: dict, launches: dict,
+            load: tuple[float, float]) -> str:
     command = "python benchmarks/rollout.py" + (" --quick" if args.quick else "")
     lines = [
         "# What COSTAR's context costs a rollout step", "",
@@ -152,6 +174,12 @@ def _report(args: argparse.Namespace, runs: dict, load: tuple[float, float]) -> 
                      f"({statistics.median(extra['lag1']) / NUM_ENVS:,.0f} µs per env step), "
                      f"{statistics.median(extra['lag1-thread']):,.0f} with the update on a "
                      f"Python thread, {statistics.median(extra['lag0']):,.0f} with `--z-lag 0`.")
+    lines += ["", f"Starting one update, as the stepping thread pays it (µs, median (min–max) "
+              f"of {LAUNCHES} starts of the warm trace, each waited for outside the timer):", "",
+              "| env | fork (lag1) | Python thread (lag1-thread) |", "|---|---|---|"]
+    for env in ENVS:
+        lines.append(f"| {env} | {_fmt(launches[env]['lag1'], 1)} | "
+                     f"{_fmt(launches[env]['lag1-thread'], 1)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -167,6 +195,7 @@ def main() -> None:
     torch.set_num_threads(1)
     load_before = os.getloadavg()[0]
     runs: dict[str, dict[str, list[dict[str, float]]]] = {}
+    launches: dict[str, dict[str, list[float]]] = {}
     for env in ENVS:
         steppers = {v: _stepper(env, v, seed=0) for v in VARIANTS}
         runs[env] = {v: [] for v in VARIANTS}
@@ -178,9 +207,10 @@ def main() -> None:
                 runs[env][variant].append(_round(steppers[variant], args.steps))
             print(f"{env} round {r + 1}/{args.rounds}: " + ", ".join(
                 f"{v} {runs[env][v][-1]['step']:,.0f}" for v in VARIANTS), flush=True)
+        launches[env] = {v: _launch_us(steppers[v].context) for v in ("lag1", "lag1-thread")}
         for stepper in steppers.values():
             stepper.envs.close()
-    report = _report(args, runs, (load_before, os.getloadavg()[0]))
+    report = _report(args, runs, launches, (load_before, os.getloadavg()[0]))
     emit(report, args.out)
     print(report)
 
