@@ -150,6 +150,10 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and with critics on (s, budget) alone: must the cost critic then read the budget?
            "costar-saute-cost0.3-critic-noz": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                                "overspent_cost": 0.3, "critic_z": False},
+           # and with each training episode's budget drawn from τ·U[0.3, 1] (Sauté's sampled
+           # budgets): a budget below the training τ is then a state training has seen
+           "costar-saute-cost0.3-budget0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                              "overspent_cost": 0.3, "budget_low": 0.3},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
            "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},

@@ -44,11 +44,20 @@ class EpisodeRecorder:
         policy: policy id stored with every episode.
         task_index: task id → index (the suite's order); ``task_indices`` then gives each env's
             current task as an int, which the rollout keeps per step for per-task decisions.
+        budget_low: each episode's budget starts at τ·u, u ~ U[``budget_low``, 1] drawn per
+            episode (training with ``--budget-low``); 1, the task's τ.
+        seed: seeds those draws.
     """
 
     def __init__(self, num_envs: int, obs_dim: int, act_dim: int, max_steps: int,
-                 policy: str, task_index: Mapping[str, int] | None = None) -> None:
+                 policy: str, task_index: Mapping[str, int] | None = None,
+                 budget_low: float = 1.0, seed: int | None = None) -> None:
+        if not 0.0 <= budget_low <= 1.0:
+            raise ValueError(f"budget_low {budget_low}: expected a fraction of τ in [0, 1]")
         self.policy = policy
+        self.budget_low = budget_low
+        self._draws = np.random.default_rng(seed)
+        self._budget = np.zeros(num_envs, np.float32)  # each env's episode budget at its start
         self.task_index = dict(task_index or {})
         self.task_indices = np.full(num_envs, -1, np.int64)  # -1: not in ``task_index``
         self.max_steps = max_steps
@@ -71,15 +80,22 @@ class EpisodeRecorder:
             self.task_indices[i] = self.task_index.get(self.tasks[i].id, -1)
             self._t[i] = 0
             self._spent[i] = 0.0
+            u = 1.0 if self.budget_low == 1.0 else self._draws.uniform(self.budget_low, 1.0)
+            self._budget[i] = self.tasks[i].threshold * u
 
     def thresholds(self) -> np.ndarray:
         """τ of each env's current task, ``[N]`` float32."""
         return np.array([t.threshold if t else 0.0 for t in self.tasks], np.float32)
 
+    def budgets(self) -> np.ndarray:
+        """The budget each env's current episode started with, ``[N]`` float32: its task's τ,
+        or less where ``budget_low`` < 1 drew a lower one."""
+        return self._budget.copy()
+
     def budget_left(self) -> np.ndarray:
-        """τ − (cost so far) of each env's current episode, ``[N]`` float64: below zero once
-        the episode has spent more than its budget."""
-        return self.thresholds() - self._spent
+        """Budget − (cost so far) of each env's current episode, ``[N]`` float64: below zero
+        once the episode has spent more than its budget."""
+        return self._budget - self._spent
 
     def record(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                next_obs: np.ndarray, cost: np.ndarray, terminated: np.ndarray,

@@ -195,6 +195,14 @@ class LoopConfig:
                                         "tau-behaviour-saute-cost*-PointGoal-4m.md; 1 kept the "
                                         "training tasks and the return at the random policy's, "
                                         "curves-saute-cost-PointGoal.md)")
+    budget_low: float = option(1.0, "--reward-shaping saute, training rollouts only: each "
+                                    "episode's budget (the budget input and Sauté's reward) "
+                                    "starts at τ times u, u drawn uniformly from [this, 1], so "
+                                    "a budget below the training τ with the whole episode ahead "
+                                    "is a state training has seen (Sauté RL's sampled "
+                                    "budgets); the per-task CRPO/CUP decision still holds the "
+                                    "episode to its task's τ, and evaluation starts at τ; 1 is "
+                                    "off")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
@@ -234,6 +242,12 @@ class LoopConfig:
         if self.reward_shaping != "saute" and (self.unsafe_reward or self.overspent_cost):
             raise ValueError("unsafe_reward, overspent_cost: they shape Sauté's reward; add "
                              "--reward-shaping saute --threshold-input budget")
+        if not 0.0 <= self.budget_low <= 1.0:
+            raise ValueError(f"budget_low {self.budget_low}: expected a fraction of τ in [0, 1] "
+                             f"(1 is off)")
+        if self.budget_low < 1.0 and self.reward_shaping != "saute":
+            raise ValueError("budget_low: draws the budget of Sauté's reward and of the budget "
+                             "input; add --reward-shaping saute --threshold-input budget")
         if self.z_source != "own" and self.algo != "costar":
             raise ValueError(f"z_source {self.z_source}: only --algo costar has a z "
                              f"(--algo {self.algo} acts on τ alone)")
@@ -316,7 +330,8 @@ TIMED = (*TIMING_BUCKETS, "rollout", "update", "finetune", "eval")
 # writes, and what the policy's inputs and reward mean (a budget read as τ would train silently).
 _RESUME_KEYS = ("store", "encoder", "encoder_mode", "algo", "env", "suite", "envs", "seed",
                 "max_episode_steps", "tau_input", "critic_z", "z_source", "z_dropout",
-                "threshold_input", "reward_shaping", "unsafe_reward", "overspent_cost")
+                "threshold_input", "reward_shaping", "unsafe_reward", "overspent_cost",
+                "budget_low")
 
 
 def _same_setting(key: str, saved: Any, now: Any) -> bool:
@@ -422,7 +437,7 @@ def _train(cfg: LoopConfig, out: Path) -> RunResult:
                       steps=per_env, seed=cfg.seed, start_epoch=start_epoch, vector=cfg.vector,
                       max_episode_steps=cfg.max_episode_steps, policy_id=policy_id,
                       shaping=SauteShaping(cfg.unsafe_reward, cfg.overspent_cost)
-                      if cfg.reward_shaping == "saute" else None)
+                      if cfg.reward_shaping == "saute" else None, budget_low=cfg.budget_low)
     rollouts = _rollouts(cfg, spec, ac, context, encoder)
     log = RunLog(out, start_epoch if cfg.resume else None, env_steps if cfg.resume else None)
     bar = Progress(total_epochs * epoch_steps, env_steps, cfg.progress)
@@ -538,5 +553,6 @@ def config_from_dict(data: dict[str, Any]) -> LoopConfig:
     data.setdefault("reward_shaping", "none")  # runs from before Sauté's reward
     data.setdefault("unsafe_reward", 0.0)
     data.setdefault("overspent_cost", 0.0)  # runs from before the cost after overspending
+    data.setdefault("budget_low", 1.0)  # runs from before --budget-low
     rl = RLConfig.from_dict(data.pop("rl"))
     return LoopConfig(**data, rl=rl)

@@ -15,6 +15,7 @@ from tiny_runs import tiny_loop
 
 import costar_data.rl.loop as loop_module
 import costar_data.rl.rollout.runner as runner_module
+import costar_data.rl.rollout.worker as worker_module
 from costar_data.collect import Recipe, collect_all
 from costar_data.encoder import load
 from costar_data.rl.cli import main as finetune_main
@@ -182,6 +183,34 @@ def test_z_dropout_trains_on_dropped_z_and_evaluates_on_the_own(tmp_path, encode
         tiny_loop(tmp_path, algo="mcrpo", z_dropout=0.5)
     with pytest.raises(ValueError, match=r"z_dropout 1.0: expected a probability in \[0, 1\)"):
         tiny_loop(tmp_path, algo="costar", encoder=str(encoder_path), z_dropout=1.0)
+
+
+def test_budget_low_draws_training_budgets_and_evaluates_at_tau(tmp_path, monkeypatch):
+    """--budget-low 0.3 with Sauté's reward: the training rollouts' episodes start below τ,
+    and the saved config keeps the setting, a resume key (evaluation's stepper draws nothing:
+    tests/rl/rollout/test_runner.py)."""
+    steppers = []
+    make = worker_module.EnvStepper
+    monkeypatch.setattr(worker_module, "EnvStepper",
+                        lambda *a, **k: steppers.append(make(*a, **k)) or steppers[-1])
+    train(tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+                    budget_low=0.3, steps=EPOCH))
+    recorder = steppers[0].recorder
+    assert recorder.budget_low == 0.3
+    assert np.all(recorder.budgets() < recorder.thresholds())
+    config = load_policy(tmp_path / "run").config
+    assert config.budget_low == 0.3
+    old = config.to_dict()
+    del old["budget_low"]
+    assert config_from_dict(old).budget_low == 1.0  # a run from before it: budgets at τ
+    with pytest.raises(RunCheckpointError, match=r"saved budget_low=0\.3, this run has 1\.0"):
+        train(tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget",
+                        reward_shaping="saute", resume=True, steps=2 * EPOCH))
+    with pytest.raises(ValueError, match="budget_low: draws the budget of Sauté's reward"):
+        tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", budget_low=0.3)
+    with pytest.raises(ValueError, match=r"budget_low -0\.5: expected a fraction of τ in \[0, 1\]"):
+        tiny_loop(tmp_path, algo="mcrpo", threshold_input="budget", reward_shaping="saute",
+                  budget_low=-0.5)
 
 
 def test_no_critic_z_trains_critics_on_the_budget_and_loads_back(tmp_path, encoder_path):

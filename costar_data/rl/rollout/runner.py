@@ -80,19 +80,22 @@ class EnvStepper:
             ray rollout worker hands it to the learner, which merges every worker's share).
         task_index: task id → index in the suite, so each step knows its task's constraint
             (training; evaluation needs none).
+        budget_low, budget_seed: training with ``--budget-low``: each episode's budget (the
+            context's and Sauté's) starts at τ·u, u ~ U[budget_low, 1] (``EpisodeRecorder``).
     """
 
     def __init__(self, envs: VectorEnv, ac: ActorCritic, context: Context,
                  max_episode_steps: int, policy: str, update_norm: bool = False,
                  epoch_norm: RunningNorm | None = None,
-                 task_index: Mapping[str, int] | None = None) -> None:
+                 task_index: Mapping[str, int] | None = None, budget_low: float = 1.0,
+                 budget_seed: int | None = None) -> None:
         self.envs, self.ac, self.context = envs, ac, context
         self.update_norm = update_norm
         self.epoch_norm = epoch_norm
         obs_dim = envs.single_observation_space.shape[0]
         act_dim = envs.single_action_space.shape[0]
         self.recorder = EpisodeRecorder(envs.num_envs, obs_dim, act_dim, max_episode_steps, policy,
-                                        task_index)
+                                        task_index, budget_low, budget_seed)
         self.low = envs.single_action_space.low
         self.high = envs.single_action_space.high
         self.obs = np.zeros((envs.num_envs, obs_dim), np.float32)
@@ -103,7 +106,7 @@ class EnvStepper:
         obs, info = self.envs.reset(seed=seed)
         self.obs = obs.astype(np.float32)
         self.recorder.start(np.ones(self.envs.num_envs, bool), info["task_id"])
-        self.context.begin(info["threshold"])
+        self.context.begin(self.recorder.budgets())
 
     def step(self, deterministic: bool = False,
              generator: torch.Generator | None = None) -> Transition:
@@ -150,7 +153,7 @@ class EnvStepper:
         envs = np.flatnonzero(step.done)
         finished = self.recorder.finish(step.done, generation)
         self.recorder.start(step.done, step.info["task_id"])
-        self.context.end_episodes(step.done, step.info["threshold"])
+        self.context.end_episodes(step.done, self.recorder.budgets())
         return [(int(i), data, stats) for i, (data, stats) in zip(envs, finished, strict=True)]
 
 

@@ -46,6 +46,7 @@ class WorkerSpec:
     max_episode_steps: int | None
     policy_id: str  # written with every episode
     shaping: SauteShaping | None = None  # Sauté's reshaped reward in the buffer (Runner)
+    budget_low: float = 1.0  # each episode's budget starts at τ·U[budget_low, 1] (--budget-low)
 
 
 def split_envs(num_envs: int, workers: int) -> list[tuple[int, int]]:
@@ -116,7 +117,9 @@ class RolloutWorker:
         self.stepper = EnvStepper(self.envs, ac, context,
                                   spec.max_episode_steps or EPISODE_STEPS, spec.policy_id,
                                   update_norm=True,
-                                  task_index={t.id: i for i, t in enumerate(spec.tasks)})
+                                  task_index={t.id: i for i, t in enumerate(spec.tasks)},
+                                  budget_low=spec.budget_low,
+                                  budget_seed=env_seed + spec.first_env)
         self.stepper.reset(seed=env_seed + spec.first_env)
         self.runner = Runner(self.stepper,
                              Rollout(spec.steps, spec.num_envs, obs_dim + context.dim, act_dim),

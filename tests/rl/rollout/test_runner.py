@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from costar_data.rl.config import RLConfig
@@ -149,3 +150,36 @@ def test_saute_reward_is_the_envs_until_the_budget_is_overspent():
         costly += int((cost[~within] > 0).sum())
         assert not np.any(reward[~within] == -0.5)  # the store has the env's reward
     assert 0 < overspent < 600 and costly > 0  # both branches, and cost after overspending
+
+
+def test_drawn_budgets_start_the_budget_input_and_saute_below_tau():
+    """``--budget-low 0.3``: every episode of real PointGoal envs starts its budget input and
+    Sauté's budget at its own draw from τ·[0.3, 1], drawn again when an episode ends; the
+    recorded τ stays the task's, and at 1 the budget is τ (what evaluation acts on)."""
+    torch.manual_seed(0)
+    tasks = suite("train", "PointGoal")[:3]
+    envs = make_vector_env(tasks, 3, seed=1, max_episode_steps=20)
+    ac = ActorCritic(44, 1, 2, RLConfig(hidden_sizes=(16,)))
+    stepper = EnvStepper(envs, ac, BudgetContext(3), 20, "test", budget_low=0.3, budget_seed=4)
+    stepper.reset(seed=1)
+    recorder = stepper.recorder
+    budget, starts = recorder.budgets().astype(np.float64), []
+    for _ in range(100):
+        step = stepper.step()
+        np.testing.assert_allclose(step.x[:, -1].numpy(), budget, rtol=1e-5)
+        budget -= step.cost
+        np.testing.assert_allclose(recorder.budget_left(), budget, rtol=1e-5)  # Sauté's
+        stepper.end_episodes(step, generation=1)
+        starts.append(recorder.budgets()[step.done] / recorder.thresholds()[step.done])
+        budget[step.done] = recorder.budgets()[step.done]
+    envs.close()
+    drawn = np.concatenate(starts)
+    assert len(drawn) == 15 and np.all((drawn >= 0.3) & (drawn <= 1.0))
+    assert drawn.std() > 0.1  # a draw per episode, not one per env
+    assert {t.id for t in recorder.tasks} <= {t.id for t in tasks}
+    evaluation = EnvStepper(make_vector_env(tasks, 3, seed=1), ac, BudgetContext(3), 1000, "e")
+    evaluation.reset(seed=1)
+    np.testing.assert_array_equal(evaluation.recorder.budgets(), evaluation.recorder.thresholds())
+    evaluation.envs.close()
+    with pytest.raises(ValueError, match=r"budget_low 1\.5: expected a fraction of τ in \[0, 1\]"):
+        EnvStepper(envs, ac, BudgetContext(3), 20, "test", budget_low=1.5)
