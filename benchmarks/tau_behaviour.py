@@ -125,6 +125,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # budgets training had
            "mcrpo-saute-rate-cost0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3,
                                         "threshold_input": "budget-rate"},
+           # and with each training episode's budget drawn from τ·U[0.3, 1] (--budget-low)
+           "mcrpo-saute-cost0.3-budget0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3,
+                                             "budget_low": 0.3},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
            "costar-saute-cost0.1": {"algo": "costar", "tau_input": True, **SAUTE_NEG,

@@ -202,7 +202,11 @@ class LoopConfig:
                                     "is a state training has seen (Sauté RL's sampled "
                                     "budgets); the per-task CRPO/CUP decision still holds the "
                                     "episode to its task's τ, and evaluation starts at τ; 1 is "
-                                    "off")
+                                    "off (a variant: at 0.3 on Swimmer's train suite COSTAR's "
+                                    "cost followed τ on 3 of 3 seeds in both views within 100 "
+                                    "percent of pairs, at a return of 33.7 against 41.4 at 1, "
+                                    "tau-behaviour-saute-cost0.3-costar-candidates-"
+                                    "SwimmerVelocity-2m.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
