@@ -53,6 +53,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import platform
 import statistics
@@ -68,6 +69,8 @@ from _runs import emit
 
 from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
 from costar_data.encoder.data import open_store, store_sampler
+from costar_data.encoder.evaluate import encode_batch
+from costar_data.encoder.infonce import info_nce
 from costar_data.encoder.probe import (
     Probe,
     balanced_accuracy,
@@ -93,24 +96,32 @@ MEAN_POOL = ["--pool-halflife", "0"]
 MEAN = [*MEAN_POOL, "--labels", "constraint"]
 # The default tokens, pinned: a variant's row stays what was run should the default change.
 INVARIANT = ["--tokens", "invariant"]
+# The learning rate of the default until 2026-12-25 (3e-3 since), pinned for the same reason.
+LR_BEFORE = ["--lr", "1e-3"]
 # Pretraining flags per variant.
 VARIANTS = {"ours": [],
-            "ours-mean": [*INVARIANT, *MEAN],
-            "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE, *MEAN_POOL],
-            "ours-wide": [*INVARIANT, *WIDE, *MEAN],
-            "ours-2layer": [*INVARIANT, "--layers", "2", *WIDE, *MEAN],
-            "ours-recent": [*INVARIANT, "--labels", "recent", *MEAN_POOL],
+            "ours-lr1e-3": LR_BEFORE,
+            "ours-mean": [*INVARIANT, *MEAN, *LR_BEFORE],
+            "paper": ["--tokens", "paper", "--labels", "task", "--layers", "2", *WIDE, *MEAN_POOL,
+                      *LR_BEFORE],
+            "ours-wide": [*INVARIANT, *WIDE, *MEAN, *LR_BEFORE],
+            "ours-2layer": [*INVARIANT, "--layers", "2", *WIDE, *MEAN, *LR_BEFORE],
+            "ours-recent": [*INVARIANT, "--labels", "recent", *MEAN_POOL, *LR_BEFORE],
             "ours-2layer-recent": [*INVARIANT, "--labels", "recent", "--layers", "2", *WIDE,
-                                   *MEAN_POOL],
-            "ours-tau": ["--tokens", "invariant-tau", *MEAN],
-            "ours-pool16": [*INVARIANT, "--pool-halflife", "16", "--labels", "constraint"],
-            "ours-pool8": [*INVARIANT, "--labels", "constraint"],
-            "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16"],
-            "ours-tau-pool8": ["--tokens", "invariant-tau"],
-            "ours-tau-nocost": ["--tokens", "invariant-tau-nocost"],
-            "ours-notau": ["--tokens", "invariant-notau", "--labels", "recent-cost"]}
+                                   *MEAN_POOL, *LR_BEFORE],
+            "ours-tau": ["--tokens", "invariant-tau", *MEAN, *LR_BEFORE],
+            "ours-pool16": [*INVARIANT, "--pool-halflife", "16", "--labels", "constraint",
+                            *LR_BEFORE],
+            "ours-pool8": [*INVARIANT, "--labels", "constraint", *LR_BEFORE],
+            "ours-pool16-recent": [*INVARIANT, "--pool-halflife", "16", *LR_BEFORE],
+            "ours-tau-pool8": ["--tokens", "invariant-tau", *LR_BEFORE],
+            "ours-tau-nocost": ["--tokens", "invariant-tau-nocost", *LR_BEFORE],
+            "ours-notau": ["--tokens", "invariant-notau", "--labels", "recent-cost", *LR_BEFORE],
+            "ours-cosine-lr3e-3": ["--lr", "3e-3", "--lr-schedule", "cosine"],
+            "ours-lr2e-3-1000": ["--lr", "2e-3", "--steps", "1000"]}
 VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life 8, labels by "
-                         "the last k/4 steps; 1 layer, width 32)",
+                         "the last k/4 steps; 1 layer, width 32; learning rate 3e-3)",
+                 "ours-lr1e-3": "ours, learning rate 1e-3 (the default until 2026-12-25)",
                  "ours-mean": "ours, mean pool, labels by the whole window (the default until "
                               "2026-12-21)",
                  "paper": "paper (raw tokens, task labels; 2 layers, width 64, mean pool)",
@@ -127,7 +138,9 @@ VARIANT_NAMES = {"ours": "ours (invariant tokens, recency pooling with half-life
                  "ours-tau-nocost": "ours-tau-pool8 with the window's cost zeroed (z never "
                                     "sees a cost event)",
                  "ours-notau": "ours with τ zeroed in the token and left out of the labels "
-                               "(z never sees τ)"}
+                               "(z never sees τ)",
+                 "ours-cosine-lr3e-3": "ours, its learning rate decayed to 0 (cosine)",
+                 "ours-lr2e-3-1000": "ours, learning rate 2e-3, 1,000 steps"}
 TARGETS = {"PointGoal": 0.95, "CarGoal": 0.95, "SwimmerVelocity": 0.90}
 SWITCH = 500  # the multi suites' switch step
 STABLE = 16  # consecutive steps the probe must read the new constraint
@@ -220,6 +233,39 @@ def _metrics(checkpoint: Path) -> dict[str, Any]:
     return metrics
 
 
+def task_pairs_mi(checkpoint: Path, store: Path, seed: int, per_task: int = 256,
+                  problems: int = 256) -> dict[str, float]:
+    """The held-out task MI bound (/ log N) of a train-suite encoder over two kinds of positive
+    pair: windows that share the constraint active over their last k/4 steps (``same``), and
+    windows from either side of an ``A>B@500`` switch (``cross``). The pretraining metric draws
+    both kinds; constraint labels map the two sides of a switch apart on purpose, so only
+    ``same`` asks whether z tells the tasks apart. The split is the pretraining run's (its
+    seed, the default held-out fraction)."""
+    encoder = load(checkpoint).eval()
+    _, sampler = store_sampler(Store(store), encoder.config.window, 0.25, seed,
+                               encoder.normaliser, tokens=encoder.config.tokens)
+    windows = sampler.sample_windows("heldout", per_task, torch.Generator().manual_seed(seed))
+    n = sampler.n_tasks
+    z = encode_batch(encoder, windows).reshape(n, per_task, -1)
+    label = windows.label.reshape(n, per_task).cpu().numpy()
+    rng = np.random.default_rng(seed)
+    result = {}
+    for kind in ("same", "cross"):
+        anchors = np.empty((problems, n), np.int64)
+        positives = np.empty_like(anchors)
+        for task in range(n):
+            labelled = label[task] >= 0  # a window that straddles the switch has no label
+            anchors[:, task] = rng.choice(np.flatnonzero(labelled), problems)
+            for problem, anchor in enumerate(anchors[:, task]):
+                shared = label[task] == label[task, anchor]
+                allowed = np.flatnonzero((shared if kind == "same" else ~shared) & labelled)
+                positives[problem, task] = rng.choice(allowed[allowed != anchor])
+        tasks = np.arange(n)
+        held = info_nce(z[tasks, anchors], z[tasks, positives], encoder.config.temperature)
+        result[kind] = held.mi_bound / math.log(n)
+    return result
+
+
 def _probe_one(root: Path, env: str, variant: str, seed: int,
                args: argparse.Namespace) -> dict[str, Any]:
     train = _store(root, env, "multi", 0, args.episodes)
@@ -267,14 +313,18 @@ def probe(args: argparse.Namespace) -> None:
         if args.train_suite:
             train = _store(root, "PointGoal", "train", 0, args.episodes)
             for variant in args.variants:
-                metrics = _metrics(_encoder(root, train, variant, seed, args.steps))
+                checkpoint = _encoder(root, train, variant, seed, args.steps)
+                metrics = _metrics(checkpoint)
                 kept = {key: metrics.get(key) for key in
                         ("heldout_accuracy", "heldout_mi_bound", "heldout_log_n",
                          "heldout_label_accuracy", "heldout_label_mi_bound",
                          "heldout_label_log_n", "elapsed_s", "heldout_errors",
                          "heldout_confusions")}
+                pairs = task_pairs_mi(checkpoint, train, seed)
                 rows = _record(raw, f"train/{variant}/{seed}",
-                               {"variant": variant, "seed": seed, **kept})
+                               {"variant": variant, "seed": seed, **kept,
+                                "heldout_mi_same": pairs["same"],
+                                "heldout_mi_cross": pairs["cross"]})
     _write_probe(args, rows)
 
 
@@ -342,16 +392,20 @@ def _write_probe(args: argparse.Namespace, rows: dict[str, Any]) -> None:
             lines.append(f"| {env} | {schedule} | " + " | ".join(cells) + " |")
     if any(key.startswith("train/") for key in rows):
         lines += ["", "## Train suite (PointGoal, 8 τ, A>B@500): the pretraining run's held-out "
-                  "metrics", "", "| variant | task accuracy | MI bound / log N (tasks) | "
-                  "constraint-label accuracy | MI bound / log N (labels) | most confused "
-                  "pair (its windows of all errors, all seeds) |",
-                  "|---|---:|---:|---:|---:|---|"]
+                  "metrics; the task MI bound also over positive pairs that share the active "
+                  "constraint and over pairs from either side of the switch "
+                  "(`task_pairs_mi`)", "", "| variant | task accuracy | MI bound / log N "
+                  "(tasks) | same constraint | across the switch | constraint-label accuracy | "
+                  "MI bound / log N (labels) | most confused pair (its windows of all errors, "
+                  "all seeds) |", "|---|---:|---:|---:|---:|---:|---:|---|"]
         for variant in shown:
             picked = [rows[key] for key in rows if key.startswith(f"train/{variant}/")]
             if not picked:
                 continue
             cells = [_fmt([r["heldout_accuracy"] for r in picked]),
-                     _fmt([r["heldout_mi_bound"] / r["heldout_log_n"] for r in picked], 2)]
+                     _fmt([r["heldout_mi_bound"] / r["heldout_log_n"] for r in picked], 2),
+                     *(_fmt([r[key] for r in picked], 2) if all(key in r for r in picked)
+                       else "-" for key in ("heldout_mi_same", "heldout_mi_cross"))]
             if picked[0]["heldout_label_accuracy"] is not None and not np.isnan(
                     picked[0]["heldout_label_accuracy"]):
                 cells += [_fmt([r["heldout_label_accuracy"] for r in picked]),
@@ -470,7 +524,8 @@ def main() -> None:
     probe_cmd.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     probe_cmd.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS,
                            help="encoder variants to train and report (default: all)")
-    probe_cmd.add_argument("--steps", type=int, help="pretraining steps (default: the CLI's)")
+    probe_cmd.add_argument("--steps", type=int, help="pretraining steps for every variant "
+                           "(default: the variant's own, else the CLI's)")
     probe_cmd.add_argument("--stride", type=int, default=16, help="steps between probe windows")
     probe_cmd.add_argument("--no-train-suite", dest="train_suite", action="store_false",
                            help="skip the PointGoal train-suite encoders")

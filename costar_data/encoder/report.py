@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from costar_data.encoder.evaluate import EvalResult
 
 # Columns of metrics.csv; held-out columns are empty on steps without an evaluation.
-COLUMNS = ("step", "elapsed_s", "loss", "mi_bound", "batch_accuracy",
+COLUMNS = ("step", "elapsed_s", "lr", "loss", "mi_bound", "batch_accuracy",
            "heldout_accuracy", "heldout_loss", "heldout_mi_bound", "heldout_label_accuracy",
            "heldout_label_mi_bound")
 

@@ -156,6 +156,8 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     main, world = ranks is None or ranks.main, 1 if ranks is None else ranks.world_size
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
                                   weight_decay=config.weight_decay)
+    schedule = (torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, config.steps)
+                if config.lr_schedule == "cosine" else None)
     eval_set = EvalSet.draw(sampler, tasks, config.prototype_windows, config.eval_windows,
                             config.seed)
     history: list[dict[str, float]] = []
@@ -163,8 +165,12 @@ def _pretrain(config: PretrainConfig, model_config: EncoderConfig, progress: boo
     bar = tqdm(range(1, config.steps + 1), desc="pretrain", disable=not (progress and main),
                dynamic_ncols=True)
     for step in bar:
+        lr = optimizer.param_groups[0]["lr"]  # the rate this step is taken at
         stats = contrastive_step(replica, optimizer, sampler.sample_pairs(config.groups, n, draws))
-        row = {"step": step, "elapsed_s": time.perf_counter() - started, "loss": stats.loss,
+        if schedule is not None:
+            schedule.step()
+        row = {"step": step, "elapsed_s": time.perf_counter() - started, "lr": lr,
+               "loss": stats.loss,
                "mi_bound": stats.mi_bound, "batch_accuracy": stats.accuracy}
         if main and (step % config.eval_every == 0 or step == config.steps):
             final = evaluate(model, eval_set)

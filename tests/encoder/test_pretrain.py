@@ -25,9 +25,11 @@ from costar_data.envs import env_id
 from costar_data.store import Store
 
 
-def _pretrain(store: Path, out: Path, model: EncoderConfig, steps: int = 60) -> PretrainResult:
+def _pretrain(store: Path, out: Path, model: EncoderConfig, steps: int = 60,
+              lr_schedule: str = "constant") -> PretrainResult:
     config = PretrainConfig(store=str(store), out=str(out), steps=steps, groups=4, lr=3e-3,
-                            eval_every=steps // 2, eval_windows=32, prototype_windows=32)
+                            lr_schedule=lr_schedule, eval_every=steps // 2, eval_windows=32,
+                            prototype_windows=32)
     return pretrain(config, model, progress=False)
 
 
@@ -50,6 +52,18 @@ def test_loss_falls_and_heldout_accuracy_rises_well_above_chance(trained: Pretra
     assert final.label_mi_bound > 0.3 * final.label_log_n
     assert final.ambiguous == 0  # train-suite tasks differ in τ over every span
     assert [r["heldout_accuracy"] != "" for r in rows].count(True) == 2
+
+
+def test_cosine_schedule_decays_the_rate_to_zero_while_the_loss_falls(
+    train_store: Path, small_config: EncoderConfig, tmp_path: Path
+) -> None:
+    result = _pretrain(train_store, tmp_path, small_config, lr_schedule="cosine")
+    rows = list(csv.DictReader(result.metrics_csv.open()))
+    rates = np.array([float(r["lr"]) for r in rows])
+    assert rates[0] == 3e-3 and (np.diff(rates) < 0).all() and rates[-1] < 0.01 * rates[0]
+    loss = np.array([float(r["loss"]) for r in rows])
+    assert loss[-5:].mean() < 0.5 * loss[:5].mean()
+    assert result.final.accuracy >= 0.65
 
 
 def test_outputs_checkpoint_plots_and_fingerprint(
