@@ -206,7 +206,9 @@ class LoopConfig:
                                     "cost followed τ on 3 of 3 seeds in both views within 100 "
                                     "percent of pairs, at a return of 33.7 against 41.4 at 1, "
                                     "tau-behaviour-saute-cost0.3-costar-candidates-"
-                                    "SwimmerVelocity-2m.md)")
+                                    "SwimmerVelocity-2m.md; on PointGoal's it did so at a "
+                                    "return below the random policy's, tau-behaviour-saute-"
+                                    "cost0.3-budget0.3-PointGoal-4m.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
