@@ -67,7 +67,13 @@ import numpy as np
 import torch
 from _runs import emit
 
-from costar_data.encoder import EncoderConfig, SafeTaskEncoder, contrastive_step, load
+from costar_data.encoder import (
+    EncoderConfig,
+    PretrainConfig,
+    SafeTaskEncoder,
+    contrastive_step,
+    load,
+)
 from costar_data.encoder.data import open_store, store_sampler
 from costar_data.encoder.evaluate import encode_batch
 from costar_data.encoder.infonce import info_nce
@@ -242,8 +248,9 @@ def task_pairs_mi(checkpoint: Path, store: Path, seed: int, per_task: int = 256,
     ``same`` asks whether z tells the tasks apart. The split is the pretraining run's (its
     seed, the default held-out fraction)."""
     encoder = load(checkpoint).eval()
-    _, sampler = store_sampler(Store(store), encoder.config.window, 0.25, seed,
-                               encoder.normaliser, tokens=encoder.config.tokens)
+    _, sampler = store_sampler(Store(store), encoder.config.window,
+                               PretrainConfig().heldout_fraction, seed, encoder.normaliser,
+                               tokens=encoder.config.tokens)
     windows = sampler.sample_windows("heldout", per_task, torch.Generator().manual_seed(seed))
     n = sampler.n_tasks
     z = encode_batch(encoder, windows).reshape(n, per_task, -1)

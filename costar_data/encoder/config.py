@@ -128,8 +128,9 @@ class PretrainConfig:
         "of 0.86-0.99, at the same current-constraint probe accuracy)"
     )
     lr_schedule: str = _field(
-        "constant", "'constant' or 'cosine' (decays lr to 0 over the steps, so the last "
-        "evaluation reads a settled encoder rather than one point of a noisy curve)",
+        "constant", "'constant' or 'cosine' (decays lr to 0 over the steps; at 500 steps and "
+        "lr 3e-3 it read the train suite's held-out tasks at 0.91-0.97 against constant's "
+        "0.99, results/conditioning-lr.md)",
         choices=LR_SCHEDULES,
     )
     weight_decay: float = _field(1e-4, "AdamW weight decay")

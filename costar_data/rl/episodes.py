@@ -80,8 +80,7 @@ class EpisodeRecorder:
             self.task_indices[i] = self.task_index.get(self.tasks[i].id, -1)
             self._t[i] = 0
             self._spent[i] = 0.0
-            u = 1.0 if self.budget_low == 1.0 else self._draws.uniform(self.budget_low, 1.0)
-            self._budget[i] = self.tasks[i].threshold * u
+            self._budget[i] = self.tasks[i].threshold * self._draws.uniform(self.budget_low, 1.0)
 
     def thresholds(self) -> np.ndarray:
         """τ of each env's current task, ``[N]`` float32."""
