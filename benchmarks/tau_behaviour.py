@@ -128,6 +128,9 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # and with each training episode's budget drawn from τ·U[0.3, 1] (--budget-low)
            "mcrpo-saute-cost0.3-budget0.3": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3,
                                              "budget_low": 0.3},
+           # and from τ·U[0.6, 1]: does a narrower draw keep the τ-following at a return?
+           "mcrpo-saute-cost0.3-budget0.6": {"algo": "mcrpo", **SAUTE_NEG, "overspent_cost": 0.3,
+                                             "budget_low": 0.6},
            "costar-tau": {"algo": "costar", "tau_input": True},
            # COSTAR with the budget beside z and the reward of mcrpo-saute-cost0.1
            "costar-saute-cost0.1": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
@@ -157,6 +160,8 @@ METHODS = {"mcrpo": {"algo": "mcrpo"}, "costar": {"algo": "costar"},
            # budgets): a budget below the training τ is then a state training has seen
            "costar-saute-cost0.3-budget0.3": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
                                               "overspent_cost": 0.3, "budget_low": 0.3},
+           "costar-saute-cost0.3-budget0.6": {"algo": "costar", "tau_input": True, **SAUTE_NEG,
+                                              "overspent_cost": 0.3, "budget_low": 0.6},
            "costar-held": {"algo": "costar", "z_source": "held"},
            # a candidate: held, and held anew where z moves past LoopConfig.z_hold_radius
            "costar-moved": {"algo": "costar", "z_source": "held-until-moved"},
