@@ -208,7 +208,9 @@ class LoopConfig:
                                     "tau-behaviour-saute-cost0.3-costar-candidates-"
                                     "SwimmerVelocity-2m.md; on PointGoal's it did so at a "
                                     "return below the random policy's, tau-behaviour-saute-"
-                                    "cost0.3-budget0.3-PointGoal-4m.md)")
+                                    "cost0.3-budget0.3-PointGoal-4m.md; at 0.6 there MCRPO's "
+                                    "cost followed τ on 3 of 3 seeds at a return of 4.22 and "
+                                    "COSTAR's on 2 of 3 at 0.78, ...-budget0.6-PointGoal-4m.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
