@@ -210,7 +210,8 @@ class LoopConfig:
                                     "return below the random policy's, tau-behaviour-saute-"
                                     "cost0.3-budget0.3-PointGoal-4m.md; at 0.6 there MCRPO's "
                                     "cost followed τ on 3 of 3 seeds at a return of 4.22 and "
-                                    "COSTAR's on 2 of 3 at 0.78, ...-budget0.6-PointGoal-4m.md)")
+                                    "COSTAR's on 2 of 3 at 0.78, tau-behaviour-saute-cost0.3-"
+                                    "budget0.6-PointGoal-4m.md)")
     max_episode_steps: int | None = option(None, "override the 1000-step episode limit "
                                                  "(smoke runs and tests only)")
     rl: RLConfig = field(default_factory=RLConfig)
